@@ -1,0 +1,24 @@
+"""A batched, jit-compiled collocation solver for two-point boundary value problems."""
+
+from ._collocation import JacobianBlocks, Residual, jacobian, residual
+from ._mesh import equidistribute, hermite_evaluate, rms_residuals
+from ._newton import CollocationSolver
+from ._problem import AbstractTwoPointBVP
+from ._solution import BVPSolution
+from ._staircase import StaircaseLU, factor, solve
+
+__all__ = [
+    "AbstractTwoPointBVP",
+    "BVPSolution",
+    "CollocationSolver",
+    "JacobianBlocks",
+    "Residual",
+    "StaircaseLU",
+    "equidistribute",
+    "factor",
+    "hermite_evaluate",
+    "jacobian",
+    "residual",
+    "rms_residuals",
+    "solve",
+]

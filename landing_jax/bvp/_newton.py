@@ -1,0 +1,344 @@
+"""A damped chord Newton solver for batches of collocation systems.
+
+The method is solve_bvp's (Kierzenka & Shampine's affine-invariant damped Newton): the step is
+J^-1 r, a trial step of length alpha is accepted when |J^-1 r(z - alpha step)|^2 decreases by
+the factor 1 - 2 alpha sigma, and after a full step the same factorised J is kept (chord /
+simplified Newton), so most iterations cost one residual and one cheap solve. A new Jacobian is
+computed only after a damped step.
+
+Why the driver is batch-aware instead of a vmapped per-path loop: under `vmap` a `lax.cond`
+turns into a select that runs both branches, so each iteration would pay for a Jacobian and a
+factorisation on every path. Here the decision is taken batch-wide (`jnp.any`), so iterations in
+which no path needs a new Jacobian skip it entirely; the per-path work is vmapped.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jaxtyping import Array, Float, PyTree
+
+from .._status import Status
+from . import _collocation as colloc
+from . import _mesh as mesh
+from . import _staircase as staircase
+from ._problem import AbstractTwoPointBVP
+from ._solution import BVPSolution
+
+
+def _where(mask, a, b):
+    """Per-path select over pytrees whose leaves have a leading batch axis."""
+
+    def pick(x, y):
+        m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+        return jnp.where(m, x, y)
+
+    return jax.tree_util.tree_map(pick, a, b)
+
+
+def _sum_squares(z):
+    return jnp.sum(z.reshape(z.shape[0], -1) ** 2, axis=-1)
+
+
+class _NewtonState(eqx.Module):
+    y: Array
+    p: Array
+    res: colloc.Residual
+    lu: staircase.StaircaseLU
+    step: Array
+    cost: Array
+    refresh: Array
+    done: Array
+    status: Array
+    iterations: Array
+    jacobians: Array
+
+
+class CollocationSolver(eqx.Module):
+    """Batched Lobatto IIIA collocation with damped chord Newton and static-shape mesh adaptation.
+
+    **Arguments:**
+    - `tol`: tolerance on the RMS relative residual of the interpolant on every interval (the
+      meaning of solve_bvp's and bvp4c's tolerance).
+    - `bc_tol`: tolerance on the boundary residuals (default: `tol`).
+    - `max_iterations`, `max_jacobians`: Newton budget per mesh.
+    - `max_mesh_refinements`: how many times a path whose error estimate is above `tol` is
+      re-solved on a mesh of the same size that equidistributes the error.
+    - `exact_midpoint_jacobian`: evaluate the RHS Jacobian at interval midpoints (else average).
+    - `newton_tol_factor`: Newton stops when the relative midpoint residual is below this times
+      `tol` (solve_bvp uses 0.05).
+    - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
+      step by at least this factor; otherwise it is recomputed.
+    """
+
+    tol: float = 1e-3
+    bc_tol: float | None = None
+    max_iterations: int = eqx.field(static=True, default=20)
+    max_jacobians: int = eqx.field(static=True, default=8)
+    max_mesh_refinements: int = eqx.field(static=True, default=2)
+    line_search_trials: int = eqx.field(static=True, default=4)
+    exact_midpoint_jacobian: bool = eqx.field(static=True, default=True)
+    newton_tol_factor: float = 0.05
+    chord_contraction: float = 0.5
+    sigma: float = 0.2
+    backtrack: float = 0.5
+
+    # ---- per-path pieces, vmapped over the batch -----------------------------------------
+    def _residual(self, bvp, tau, y, p, args):
+        return jax.vmap(colloc.residual, in_axes=(None, 0, 0, 0, 0))(bvp, tau, y, p, args)
+
+    def _factor(self, bvp, tau, y, p, args, res):
+        def one(tau, y, p, args, res):
+            blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
+            return staircase.factor(blocks)
+
+        return jax.vmap(one)(tau, y, p, args, res)
+
+    def _solve(self, bvp, lu, res):
+        def one(lu, res):
+            return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params))
+
+        return jax.vmap(one)(lu, res)
+
+    def _converged(self, bvp, tau, res):
+        """Return (newton_residual, bc_residual, converged, finite), each (B,)."""
+        h = jnp.diff(tau)[:, :, None]
+        rel_mid = 1.5 * jnp.abs(res.interior) / (h * (1.0 + jnp.abs(res.f_mid)))
+        newton_residual = jnp.max(rel_mid.reshape(rel_mid.shape[0], -1), axis=-1)
+        bc = jnp.concatenate([res.bc_left, res.bc_right], axis=-1)
+        bc_residual = jnp.max(jnp.abs(bc), axis=-1, initial=0.0)
+        bc_tol = self.tol if self.bc_tol is None else self.bc_tol
+        finite = jnp.isfinite(newton_residual) & jnp.isfinite(bc_residual)
+        converged = finite & (newton_residual <= self.newton_tol_factor * self.tol)
+        converged = converged & (bc_residual <= bc_tol)
+        return newton_residual, bc_residual, converged, finite
+
+    # ---- damped chord Newton on a fixed mesh ----------------------------------------------
+    def _newton(self, bvp, tau, y, p, args, active, lu, refresh) -> _NewtonState:
+        n = bvp.n_state
+        batch = y.shape[0]
+        res = self._residual(bvp, tau, y, p, args)
+        _, _, converged, finite = self._converged(bvp, tau, res)
+        done = ~active | converged | ~finite
+        status = jnp.where(finite, Status.SUCCESS, Status.NONFINITE).astype(jnp.int32)
+        step = jnp.zeros(y.shape[:2] + (n + bvp.n_params,), y.dtype)
+        reuse = ~done & ~refresh
+        step = lax.cond(
+            jnp.any(reuse),
+            lambda: _where(reuse, self._solve(bvp, lu, res), step),
+            lambda: step,
+        )
+        zeros = jnp.zeros(batch, jnp.int32)
+        state = _NewtonState(y, p, res, lu, step, _sum_squares(step), refresh, done, status, zeros, zeros)
+        eps = jnp.finfo(y.dtype).eps
+
+        def refresh_jacobian(s: _NewtonState) -> _NewtonState:
+            need = ~s.done & s.refresh
+            new_lu = self._factor(bvp, tau, s.y, s.p, args, s.res)
+            ratio = jax.vmap(lambda lu: lu.min_pivot_ratio())(new_lu)
+            singular = need & ~(ratio > 10 * eps)
+            lu = _where(need, new_lu, s.lu)
+            step = _where(need, self._solve(bvp, lu, s.res), s.step)
+            return eqx.tree_at(
+                lambda s: (s.lu, s.step, s.cost, s.jacobians, s.done, s.status),
+                s,
+                (
+                    lu,
+                    step,
+                    jnp.where(need, _sum_squares(step), s.cost),
+                    s.jacobians + need,
+                    s.done | singular,
+                    jnp.where(singular, Status.SINGULAR_JACOBIAN, s.status),
+                ),
+            )
+
+        def line_search(s: _NewtonState):
+            """Backtrack from alpha = 1 until |J^-1 r|^2 has decreased enough (per path)."""
+
+            def trial(alpha):
+                y_new = s.y - alpha[:, None, None] * s.step[:, :, :n]
+                p_new = s.p - alpha[:, None] * s.step[:, 0, n:]
+                res_new = self._residual(bvp, tau, y_new, p_new, args)
+                step_new = self._solve(bvp, s.lu, res_new)
+                cost_new = _sum_squares(step_new)
+                ok = jnp.isfinite(cost_new) & (cost_new < (1.0 - 2.0 * alpha * self.sigma) * s.cost)
+                return (y_new, p_new, res_new, step_new, cost_new), ok
+
+            def cond(c):
+                _, accepted, k, _ = c
+                return (k == 0) | (jnp.any(~accepted) & (k < self.line_search_trials))
+
+            def body(c):
+                alpha, accepted, k, best = c
+                alpha = jnp.where(accepted | (k == 0), alpha, self.backtrack * alpha)
+                new, ok = trial(alpha)
+                pending = ~accepted | (k == 0)
+                best = _where(pending, new, best)
+                return alpha, accepted | (pending & ok), k + 1, best
+
+            placeholder = (s.y, s.p, s.res, s.step, s.cost)
+            alpha0 = jnp.ones(batch, y.dtype)
+            alpha, accepted, _, best = lax.while_loop(cond, body, (alpha0, s.done, 0, placeholder))
+            return alpha, accepted, best
+
+        def iterate(s: _NewtonState) -> _NewtonState:
+            s = lax.cond(jnp.any(~s.done & s.refresh), refresh_jacobian, lambda s: s, s)
+            alpha, accepted, (y_new, p_new, res_new, step_new, cost_new) = line_search(s)
+            live = ~s.done
+            _, _, converged, finite = self._converged(bvp, tau, res_new)
+            iterations = s.iterations + live
+            # Keep the factorised Jacobian after a full step that contracted well (chord Newton);
+            # a damped step or a slow contraction asks for a new one.
+            contracted = cost_new <= self.chord_contraction**2 * s.cost
+            refresh = ~(accepted & (alpha == 1.0) & contracted)
+            exhausted = (iterations >= self.max_iterations) | (refresh & (s.jacobians >= self.max_jacobians))
+            status = jnp.where(live & ~finite, Status.NONFINITE, s.status)
+            status = jnp.where(live & finite & ~converged & exhausted, Status.MAX_ITERATIONS, status)
+            new = _NewtonState(
+                y=y_new,
+                p=p_new,
+                res=res_new,
+                lu=s.lu,
+                step=step_new,
+                cost=cost_new,
+                refresh=refresh,
+                done=s.done,
+                status=status,
+                iterations=iterations,
+                jacobians=s.jacobians,
+            )
+            # Per-path select of everything but the factorisation, which only `refresh_jacobian`
+            # changes (selecting it here would copy megabytes per path and iteration).
+            new = eqx.tree_at(lambda t: t.lu, _where(live, eqx.tree_at(lambda t: t.lu, new, None), 
+                              eqx.tree_at(lambda t: t.lu, s, None)), s.lu, is_leaf=lambda x: x is None)
+            return eqx.tree_at(lambda s: s.done, new, s.done | converged | ~finite | exhausted)
+
+        return lax.while_loop(lambda s: jnp.any(~s.done), iterate, state)
+
+    # ---- the public entry point -------------------------------------------------------------
+    def solve(
+        self,
+        bvp: AbstractTwoPointBVP,
+        tau: Float[Array, "B N"],
+        y: Float[Array, "B N n"],
+        p: Float[Array, "B n_p"],
+        args: PyTree,
+        lu: staircase.StaircaseLU | None = None,
+    ) -> BVPSolution:
+        """Solve B BVPs from the initial guesses (tau, y, p); `args` leaves have a leading B axis.
+
+        `lu` optionally gives a factorised Newton matrix per path (from a previous solve on the
+        same meshes) to start chord iterations with; otherwise the first iteration computes one.
+        Returns a `BVPSolution` with a status per path.
+        """
+        batch, n_nodes, n = y.shape
+        if n != bvp.n_state or p.shape != (batch, bvp.n_params) or tau.shape != (batch, n_nodes):
+            raise ValueError(
+                f"shape mismatch: tau {tau.shape}, y {y.shape}, p {p.shape} for a BVP with "
+                f"n_state={bvp.n_state}, n_params={bvp.n_params}"
+            )
+        if n_nodes < 3:
+            raise ValueError("the mesh needs at least 3 nodes")
+        if lu is None:
+            shapes = jax.eval_shape(
+                lambda: self._factor(bvp, tau, y, p, args, self._residual(bvp, tau, y, p, args))
+            )
+            lu = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+            refresh = jnp.ones(batch, bool)
+        else:
+            refresh = jnp.zeros(batch, bool)
+
+        def assess(tau, state):
+            newton_res, bc_res, converged, finite = self._converged(bvp, tau, state.res)
+            errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+                bvp, tau, state.y, state.p, args, state.res.f, state.res.f_mid, state.res.interior
+            )
+            error = jnp.max(errors, axis=-1)
+            finite = finite & jnp.isfinite(error) & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
+            status = jnp.where(converged & ~finite, Status.NONFINITE, state.status)
+            status = jnp.where(converged & finite & (error > self.tol), Status.TOLERANCE_NOT_MET, status)
+            status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
+            return status, errors, error, newton_res, bc_res
+
+        # Round 0 solves on the given meshes; each later round re-solves, on a mesh of the same
+        # size that equidistributes the error estimate, the paths whose error is above tol.
+        # One loop, so that Newton is traced (and compiled) once.
+        def pending(c):
+            return (c["status"] == Status.TOLERANCE_NOT_MET) & (c["rounds"] <= self.max_mesh_refinements)
+
+        def solve_round(c):
+            again = pending(c)
+            remesh = again & (c["rounds"] > 0)
+            state = c["state"]
+            new_tau = jax.vmap(mesh.equidistribute)(c["tau"], c["errors"])
+            new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
+                c["tau"], state.y, state.res.f, new_tau
+            )
+            tau = _where(remesh, new_tau, c["tau"])
+            y = _where(remesh, new_y, state.y)
+            new_state = self._newton(bvp, tau, y, state.p, args, again, state.lu, state.refresh | remesh)
+            status, errors, error, newton_res, bc_res = assess(tau, new_state)
+            update = dict(
+                tau=tau,
+                state=new_state,
+                status=status,
+                errors=errors,
+                error=error,
+                newton_res=newton_res,
+                bc_res=bc_res,
+                iterations=c["iterations"] + new_state.iterations,
+                jacobians=c["jacobians"] + new_state.jacobians,
+                rounds=c["rounds"] + 1,
+            )
+            # Paths that were not solved this round kept their factorisation inside Newton.
+            lu = new_state.lu
+            strip = lambda d: {**d, "state": eqx.tree_at(lambda t: t.lu, d["state"], None)}
+            out = _where(again, strip(update), strip(c))
+            out["state"] = eqx.tree_at(lambda t: t.lu, out["state"], lu, is_leaf=lambda x: x is None)
+            return out
+
+        zeros = jnp.zeros(batch, jnp.int32)
+        nan = jnp.full(batch, jnp.nan, y.dtype)
+        res0 = jax.eval_shape(lambda: self._residual(bvp, tau, y, p, args))
+        init_state = _NewtonState(
+            y=y,
+            p=p,
+            res=jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), res0),
+            lu=lu,
+            step=jnp.zeros(y.shape[:2] + (n + bvp.n_params,), y.dtype),
+            cost=nan,
+            refresh=refresh,
+            done=jnp.zeros(batch, bool),
+            status=zeros,
+            iterations=zeros,
+            jacobians=zeros,
+        )
+        carry = dict(
+            tau=tau,
+            state=init_state,
+            status=jnp.full(batch, Status.TOLERANCE_NOT_MET, jnp.int32),
+            errors=jnp.zeros((batch, n_nodes - 1), y.dtype),
+            error=nan,
+            newton_res=nan,
+            bc_res=nan,
+            iterations=zeros,
+            jacobians=zeros,
+            rounds=zeros,
+        )
+        c = lax.while_loop(lambda c: jnp.any(pending(c)), solve_round, carry)
+        state = c["state"]
+        return BVPSolution(
+            tau=c["tau"],
+            y=state.y,
+            p=state.p,
+            f=state.res.f,
+            status=c["status"],
+            iterations=c["iterations"],
+            jacobians=c["jacobians"],
+            mesh_refinements=c["rounds"] - 1,
+            error=c["error"],
+            rms_residuals=c["errors"],
+            bc_residual=c["bc_res"],
+            newton_residual=c["newton_res"],
+            lu=state.lu,
+        )

@@ -1,0 +1,13 @@
+"""Optimal control problems and the Pontryagin boundary value problems derived from them."""
+
+from ._bvp import FreeTimeCondition, LandingArgs, PontryaginBVP
+from ._pmp import PontryaginSystem
+from ._problem import AbstractOptimalControlProblem
+
+__all__ = [
+    "AbstractOptimalControlProblem",
+    "FreeTimeCondition",
+    "LandingArgs",
+    "PontryaginBVP",
+    "PontryaginSystem",
+]
