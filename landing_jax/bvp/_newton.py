@@ -65,6 +65,9 @@ class CollocationSolver(eqx.Module):
     - `max_mesh_refinements`: how many times a path whose error estimate is above `tol` is
       re-solved on a mesh of the same size that equidistributes the error.
     - `exact_midpoint_jacobian`: evaluate the RHS Jacobian at interval midpoints (else average).
+    - `adapt_initial_mesh`: before Newton, move the nodes to equidistribute the error estimate
+      of the initial guess. Worth it for warm starts (a guess near a solution has nearly the
+      solution's error profile), so that N nodes go where the error is.
     - `newton_tol_factor`: Newton stops when the relative midpoint residual is below this times
       `tol` (solve_bvp uses 0.05).
     - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
@@ -78,6 +81,7 @@ class CollocationSolver(eqx.Module):
     max_mesh_refinements: int = eqx.field(static=True, default=2)
     line_search_trials: int = eqx.field(static=True, default=4)
     exact_midpoint_jacobian: bool = eqx.field(static=True, default=True)
+    adapt_initial_mesh: bool = eqx.field(static=True, default=False)
     newton_tol_factor: float = 0.05
     chord_contraction: float = 0.5
     sigma: float = 0.2
@@ -215,6 +219,16 @@ class CollocationSolver(eqx.Module):
 
         return lax.while_loop(lambda s: jnp.any(~s.done), iterate, state)
 
+    def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
+        res = self._residual(bvp, tau, y, p, args)
+        errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+            bvp, tau, y, p, args, res.f, res.f_mid, res.interior
+        )
+        new_tau = jax.vmap(mesh.equidistribute)(tau, errors)
+        new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(tau, y, res.f, new_tau)
+        ok = jnp.all(jnp.isfinite(new_y), axis=(1, 2)) & jnp.all(jnp.isfinite(new_tau), axis=1)
+        return _where(ok, new_tau, tau), _where(ok, new_y, y)
+
     # ---- the public entry point -------------------------------------------------------------
     def solve(
         self,
@@ -239,6 +253,10 @@ class CollocationSolver(eqx.Module):
             )
         if n_nodes < 3:
             raise ValueError("the mesh needs at least 3 nodes")
+        if self.adapt_initial_mesh:
+            if lu is not None:
+                raise ValueError("adapt_initial_mesh moves the mesh, so a given `lu` would not match it")
+            tau, y = self._adapt_mesh_to_guess(bvp, tau, y, p, args)
         if lu is None:
             shapes = jax.eval_shape(
                 lambda: self._factor(bvp, tau, y, p, args, self._residual(bvp, tau, y, p, args))
