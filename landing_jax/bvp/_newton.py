@@ -68,6 +68,8 @@ class CollocationSolver(eqx.Module):
     - `adapt_initial_mesh`: before Newton, move the nodes to equidistribute the error estimate
       of the initial guess. Worth it for warm starts (a guess near a solution has nearly the
       solution's error profile), so that N nodes go where the error is.
+    - `refine_fraction`: the size of the sub-batch that mesh refinement rounds re-solve, as a
+      fraction of the batch (more failing paths take more rounds, each at the sub-batch's cost).
     - `newton_tol_factor`: Newton stops when the relative midpoint residual is below this times
       `tol` (solve_bvp uses 0.05).
     - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
@@ -80,8 +82,9 @@ class CollocationSolver(eqx.Module):
     max_jacobians: int = eqx.field(static=True, default=8)
     max_mesh_refinements: int = eqx.field(static=True, default=2)
     line_search_trials: int = eqx.field(static=True, default=4)
-    exact_midpoint_jacobian: bool = eqx.field(static=True, default=True)
+    exact_midpoint_jacobian: bool = eqx.field(static=True, default=False)
     adapt_initial_mesh: bool = eqx.field(static=True, default=False)
+    refine_fraction: float = eqx.field(static=True, default=0.125)
     newton_tol_factor: float = 0.05
     chord_contraction: float = 0.5
     sigma: float = 0.2
@@ -266,7 +269,7 @@ class CollocationSolver(eqx.Module):
         else:
             refresh = jnp.zeros(batch, bool)
 
-        def assess(tau, state):
+        def assess(tau, state, args):
             newton_res, bc_res, converged, finite = self._converged(bvp, tau, state.res)
             errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
                 bvp, tau, state.y, state.p, args, state.res.f, state.res.f_mid, state.res.interior
@@ -278,72 +281,66 @@ class CollocationSolver(eqx.Module):
             status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
             return status, errors, error, newton_res, bc_res
 
-        # Round 0 solves on the given meshes; each later round re-solves, on a mesh of the same
-        # size that equidistributes the error estimate, the paths whose error is above tol.
-        # One loop, so that Newton is traced (and compiled) once.
+        # Round 0 solves every path on its given mesh. Each later round takes up to
+        # `refine_batch` of the paths whose error is above tol, gathers them into a small
+        # sub-batch, moves their nodes to equidistribute the error estimate and solves again:
+        # under vmap a round costs the same for every path in it, so re-solving the whole batch
+        # for a few failures would double the cost of a solve.
+        state = self._newton(bvp, tau, y, p, args, jnp.ones(batch, bool), lu, refresh)
+        status, errors, error, newton_res, bc_res = assess(tau, state, args)
+        carry = dict(
+            tau=tau,
+            state=state,
+            status=status,
+            errors=errors,
+            error=error,
+            newton_res=newton_res,
+            bc_res=bc_res,
+            iterations=state.iterations,
+            jacobians=state.jacobians,
+            rounds=jnp.ones(batch, jnp.int32),
+        )
+        sub_batch = min(batch, max(1, int(round(self.refine_fraction * batch))))
+
         def pending(c):
             return (c["status"] == Status.TOLERANCE_NOT_MET) & (c["rounds"] <= self.max_mesh_refinements)
 
-        def solve_round(c):
-            again = pending(c)
-            remesh = again & (c["rounds"] > 0)
-            state = c["state"]
-            new_tau = jax.vmap(mesh.equidistribute)(c["tau"], c["errors"])
+        def refine_round(c):
+            mask = pending(c)
+            # The first `sub_batch` pending paths (stable order), padded with inactive ones.
+            idx = jnp.argsort(~mask, stable=True)[:sub_batch]
+            active = mask[idx]
+            sub = jax.tree_util.tree_map(lambda a: a[idx], c)
+            sub_args = jax.tree_util.tree_map(lambda a: a[idx], args)
+            old = sub["state"]
+            new_tau = jax.vmap(mesh.equidistribute)(sub["tau"], sub["errors"])
             new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
-                c["tau"], state.y, state.res.f, new_tau
+                sub["tau"], old.y, old.res.f, new_tau
             )
-            tau = _where(remesh, new_tau, c["tau"])
-            y = _where(remesh, new_y, state.y)
-            new_state = self._newton(bvp, tau, y, state.p, args, again, state.lu, state.refresh | remesh)
-            status, errors, error, newton_res, bc_res = assess(tau, new_state)
+            tau_s = _where(active, new_tau, sub["tau"])
+            y_s = _where(active, new_y, old.y)
+            new_state = self._newton(bvp, tau_s, y_s, old.p, sub_args, active, old.lu, active)
+            status, errors, error, newton_res, bc_res = assess(tau_s, new_state, sub_args)
             update = dict(
-                tau=tau,
+                tau=tau_s,
                 state=new_state,
                 status=status,
                 errors=errors,
                 error=error,
                 newton_res=newton_res,
                 bc_res=bc_res,
-                iterations=c["iterations"] + new_state.iterations,
-                jacobians=c["jacobians"] + new_state.jacobians,
-                rounds=c["rounds"] + 1,
+                iterations=sub["iterations"] + new_state.iterations,
+                jacobians=sub["jacobians"] + new_state.jacobians,
+                rounds=sub["rounds"] + 1,
             )
-            # Paths that were not solved this round kept their factorisation inside Newton.
-            lu = new_state.lu
-            strip = lambda d: {**d, "state": eqx.tree_at(lambda t: t.lu, d["state"], None)}
-            out = _where(again, strip(update), strip(c))
-            out["state"] = eqx.tree_at(lambda t: t.lu, out["state"], lu, is_leaf=lambda x: x is None)
-            return out
+            update = _where(active, update, sub)
 
-        zeros = jnp.zeros(batch, jnp.int32)
-        nan = jnp.full(batch, jnp.nan, y.dtype)
-        res0 = jax.eval_shape(lambda: self._residual(bvp, tau, y, p, args))
-        init_state = _NewtonState(
-            y=y,
-            p=p,
-            res=jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), res0),
-            lu=lu,
-            step=jnp.zeros(y.shape[:2] + (n + bvp.n_params,), y.dtype),
-            cost=nan,
-            refresh=refresh,
-            done=jnp.zeros(batch, bool),
-            status=zeros,
-            iterations=zeros,
-            jacobians=zeros,
-        )
-        carry = dict(
-            tau=tau,
-            state=init_state,
-            status=jnp.full(batch, Status.TOLERANCE_NOT_MET, jnp.int32),
-            errors=jnp.zeros((batch, n_nodes - 1), y.dtype),
-            error=nan,
-            newton_res=nan,
-            bc_res=nan,
-            iterations=zeros,
-            jacobians=zeros,
-            rounds=zeros,
-        )
-        c = lax.while_loop(lambda c: jnp.any(pending(c)), solve_round, carry)
+            def scatter(full, part):
+                return full.at[idx].set(part)
+
+            return jax.tree_util.tree_map(scatter, c, update)
+
+        c = lax.while_loop(lambda c: jnp.any(pending(c)), refine_round, carry)
         state = c["state"]
         return BVPSolution(
             tau=c["tau"],

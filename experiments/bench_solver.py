@@ -1,0 +1,136 @@
+"""Benchmark: the batched collocation solver against scipy.integrate.solve_bvp, side by side.
+
+Problems (fixed and shared): the optimal paths in ../shared/reference/ with x0 scaled by 1.02 and
+t_f fixed at the reference t_f, each warm-started from its reference path (one space-marching
+step). landing_jax solves a batch of B of them (problems repeated to fill it); scipy solves each
+distinct problem once, with a vectorised NumPy RHS and its analytic SymPy-generated Jacobian, at
+the same tolerance. Both run in this one process, so the ratio is robust to machine noise.
+
+    python experiments/bench_solver.py --batch 256
+
+The last printed line is one JSON object: paths_per_s, scipy_paths_per_s, ratio, max_abs_diff
+(largest |y_ours - y_scipy| on a common grid of 201 points over paths both solved), success
+rates and peak_rss_mb.
+"""
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import landing_jax  # noqa: F401  (float64)
+from landing_jax.baselines.scipy_quadrotor import solve_fixed_time
+from landing_jax.bvp import CollocationSolver
+from landing_jax.models import Quadrotor
+from landing_jax.ocp import LandingArgs, PontryaginBVP
+
+REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
+
+
+def load_problems(path: Path = REFERENCE, scale: float = 1.02):
+    """Return (x0 (P, 12), tf (P,), tau (101,), y_guess (P, 101, 24)) of the shared problems."""
+    with np.load(path) as ref:
+        x0 = ref["x0"] * scale
+        y = np.concatenate([ref["x"], ref["lam"]], axis=-1)
+        return x0, ref["tf"].copy(), ref["tau"].copy(), y
+
+
+def interpolate_paths(tau_from, y, tau_to):
+    """Linear interpolation of paths (P, M, n) from one grid onto another, (P, len(tau_to), n)."""
+    flat = y.transpose(0, 2, 1).reshape(-1, y.shape[1])
+    out = np.stack([np.interp(tau_to, tau_from, row) for row in flat])
+    return out.reshape(y.shape[0], y.shape[2], -1).transpose(0, 2, 1)
+
+
+def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats):
+    reps = -(-batch // x0.shape[0])
+    pick = np.tile(np.arange(x0.shape[0]), reps)[:batch]
+    tau = np.linspace(0.0, 1.0, n_nodes)
+    y = interpolate_paths(tau_ref, y_ref, tau)[pick]
+    bvp = PontryaginBVP(Quadrotor(), free_time=False)
+    solver = CollocationSolver(tol=tol, adapt_initial_mesh=True)
+    inputs = (
+        jnp.tile(jnp.asarray(tau), (batch, 1)),
+        jnp.asarray(y),
+        jnp.zeros((batch, 0)),
+        LandingArgs(jnp.asarray(x0[pick]), jnp.asarray(tf[pick])),
+    )
+    solve = eqx.filter_jit(lambda *a: solver.solve(bvp, *a))
+    t0 = time.perf_counter()
+    sol = jax.block_until_ready(solve(*inputs))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(solve(*inputs))
+        times.append(time.perf_counter() - t0)
+    return sol, pick, compile_s, min(times)
+
+
+def run_scipy(x0, tf, tau_ref, y_ref, tol, count):
+    results, t0 = [], time.perf_counter()
+    for b in range(count):
+        results.append(solve_fixed_time(x0[b], tf[b], tau_ref, y_ref[b].T, tol=tol))
+    return results, time.perf_counter() - t0
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--batch", type=int, default=256, help="landing_jax batch size")
+    parser.add_argument("--nodes", type=int, default=81, help="mesh nodes per path")
+    parser.add_argument("--tol", type=float, default=1e-3, help="tolerance of both solvers")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs (the best is kept)")
+    parser.add_argument("--scipy-count", type=int, default=87, help="problems scipy solves")
+    args = parser.parse_args(argv)
+
+    x0, tf, tau_ref, y_ref = load_problems()
+    count = min(args.scipy_count, x0.shape[0])
+    scipy_results, scipy_s = run_scipy(x0, tf, tau_ref, y_ref, args.tol, count)
+    sol, pick, compile_s, ours_s = run_landing_jax(
+        x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats
+    )
+
+    grid = np.linspace(0.0, 1.0, 201)
+    ours = np.asarray(sol.evaluate(grid))
+    success = np.asarray(sol.success)
+    diffs = []
+    for b in range(min(args.batch, count)):
+        if success[b] and scipy_results[pick[b]].success:
+            diffs.append(np.max(np.abs(ours[b] - scipy_results[pick[b]].sol.sol(grid).T)))
+    out = {
+        "batch": args.batch,
+        "nodes": args.nodes,
+        "tol": args.tol,
+        "paths_per_s": args.batch / ours_s,
+        "ms_per_path": 1e3 * ours_s / args.batch,
+        "scipy_paths_per_s": count / scipy_s,
+        "scipy_ms_per_path": 1e3 * scipy_s / count,
+        "ratio": (args.batch / ours_s) / (count / scipy_s),
+        "success_rate": float(success.mean()),
+        "scipy_success_rate": float(np.mean([r.success for r in scipy_results])),
+        "max_abs_diff": float(max(diffs)) if diffs else float("nan"),
+        "mean_iterations": float(np.mean(np.asarray(sol.iterations))),
+        "mean_jacobians": float(np.mean(np.asarray(sol.jacobians))),
+        "mean_mesh_refinements": float(np.mean(np.asarray(sol.mesh_refinements))),
+        "compile_s": compile_s,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "device": jax.devices()[0].platform,
+    }
+    print(f"landing_jax: {out['paths_per_s']:.1f} paths/s ({out['ms_per_path']:.2f} ms/path, "
+          f"batch {args.batch}, N={args.nodes}, success {out['success_rate']:.3f})")
+    print(f"scipy      : {out['scipy_paths_per_s']:.1f} paths/s ({out['scipy_ms_per_path']:.2f} ms/path, "
+          f"success {out['scipy_success_rate']:.3f})")
+    print(f"ratio {out['ratio']:.1f}x, max |diff| {out['max_abs_diff']:.2e}, peak RSS {out['peak_rss_mb']:.0f} MB")
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
