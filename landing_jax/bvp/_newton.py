@@ -16,7 +16,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jax import lax
-from jaxtyping import Array, Float, PyTree
+from jaxtyping import Array, Bool, Float, PyTree
 
 from .._status import Status
 from . import _collocation as colloc
@@ -241,11 +241,16 @@ class CollocationSolver(eqx.Module):
         p: Float[Array, "B n_p"],
         args: PyTree,
         lu: staircase.StaircaseLU | None = None,
+        lu_valid: Bool[Array, " B"] | None = None,
+        active: Bool[Array, " B"] | None = None,
     ) -> BVPSolution:
         """Solve B BVPs from the initial guesses (tau, y, p); `args` leaves have a leading B axis.
 
         `lu` optionally gives a factorised Newton matrix per path (from a previous solve on the
-        same meshes) to start chord iterations with; otherwise the first iteration computes one.
+        same meshes, e.g. the previous homotopy step) to start chord iterations with; `lu_valid`
+        (default all True) says which paths' `lu` to trust, the others compute a fresh one.
+        Paths with `active` False are not solved (returned as given, status MAX_ITERATIONS with
+        0 iterations), so that dead paths of a continuation cost nothing.
         Returns a `BVPSolution` with a status per path.
         """
         batch, n_nodes, n = y.shape
@@ -267,7 +272,8 @@ class CollocationSolver(eqx.Module):
             lu = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
             refresh = jnp.ones(batch, bool)
         else:
-            refresh = jnp.zeros(batch, bool)
+            refresh = jnp.zeros(batch, bool) if lu_valid is None else ~lu_valid
+        active = jnp.ones(batch, bool) if active is None else active
 
         def assess(tau, state, args):
             newton_res, bc_res, converged, finite = self._converged(bvp, tau, state.res)
@@ -286,8 +292,9 @@ class CollocationSolver(eqx.Module):
         # sub-batch, moves their nodes to equidistribute the error estimate and solves again:
         # under vmap a round costs the same for every path in it, so re-solving the whole batch
         # for a few failures would double the cost of a solve.
-        state = self._newton(bvp, tau, y, p, args, jnp.ones(batch, bool), lu, refresh)
+        state = self._newton(bvp, tau, y, p, args, active, lu, refresh)
         status, errors, error, newton_res, bc_res = assess(tau, state, args)
+        status = jnp.where(active, status, Status.MAX_ITERATIONS)
         carry = dict(
             tau=tau,
             state=state,
