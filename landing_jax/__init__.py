@@ -6,7 +6,21 @@ import jax
 # arrays to run in single precision.
 jax.config.update("jax_enable_x64", True)
 
-from . import bvp, models, ocp  # noqa: E402
+from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor  # noqa: E402
 from ._status import Status, status_messages  # noqa: E402
+from .pipeline import LandingPipeline, LandingSolution, solve  # noqa: E402
 
-__all__ = ["Status", "bvp", "models", "ocp", "status_messages"]
+__all__ = [
+    "LandingPipeline",
+    "LandingSolution",
+    "Status",
+    "bvp",
+    "continuation",
+    "data",
+    "models",
+    "ocp",
+    "pipeline",
+    "solve",
+    "status_messages",
+    "tf_predictor",
+]

@@ -73,17 +73,18 @@ def space_march(
     def args_at(s):
         return LandingArgs(x_end + s * (x0 - x_end), tf)
 
-    # The first step starts from the straight-line guess with no chord matrix.
-    s0 = schedule[0]
-    first = solver.solve(bvp, tau, straight_guess(args_at(s0).x0, x_end, tau[0]), p, args_at(s0),
-                         active=active)
-    ok = active & first.success
-    zeros = jnp.zeros(batch, jnp.int32)
+    # Step 0 starts from the straight-line guess with no chord matrix; the same scan body
+    # serves every step, so the solver is traced once.
+    guess = straight_guess(args_at(schedule[0]).x0, x_end, tau[0])
+    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, guess, p, args_at(schedule[0])))
+    blank = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    blank = eqx.tree_at(lambda s: (s.tau, s.y), blank, (tau, guess))
 
     def step(carry, k_and_s):
         k, s = k_and_s
         prev, ok, failed_step, failed_status, steps, iterations, jacobians = carry
-        sol = solver.solve(bvp, prev.tau, prev.y, p, args_at(s), lu=prev.lu, active=ok)
+        lu_valid = jnp.broadcast_to(k > 0, ok.shape)
+        sol = solver.solve(bvp, prev.tau, prev.y, p, args_at(s), lu=prev.lu, lu_valid=lu_valid, active=ok)
         converged = ok & sol.success
         failed_step = jnp.where(ok & ~sol.success, k, failed_step)
         failed_status = jnp.where(ok & ~sol.success, sol.status, failed_status)
@@ -99,12 +100,11 @@ def space_march(
             jacobians + jnp.where(ok, sol.jacobians, 0),
         ), None
 
-    failed0 = jnp.where(active & ~first.success, 0, -1).astype(jnp.int32)
-    status0 = jnp.where(active, first.status, 0).astype(jnp.int32)
-    init = (first, ok, failed0, status0, active.astype(jnp.int32), first.iterations, first.jacobians)
-    ks = jnp.arange(1, schedule.shape[0], dtype=jnp.int32)
+    zeros = jnp.zeros(batch, jnp.int32)
+    init = (blank, active, zeros - 1, zeros, zeros, zeros, zeros)
+    ks = jnp.arange(schedule.shape[0], dtype=jnp.int32)
     (last, reached, failed_step, failed_status, steps, iterations, jacobians), _ = lax.scan(
-        step, init, (ks, schedule[1:])
+        step, init, (ks, schedule)
     )
     return MarchResult(last, reached, failed_step, failed_status, steps, iterations, jacobians)
 

@@ -1,0 +1,83 @@
+"""Benchmark: the whole landing_jax pipeline against the paper's Alg. 3 with scipy, in one run.
+
+    python experiments/bench_pipeline.py --batch 256 --scipy-count 8
+
+landing_jax solves `--batch` uniform samples of the initial set S0 (after one compile run on
+the same shapes); scipy.integrate.solve_bvp runs the paper's Alg. 3 (K = 60 uniform steps,
+t_f guess 24, the t_f * H form) on the first `--scipy-count` of the same states. Writes
+results/bench_pipeline.json; the last printed line is one JSON object with s_per_path,
+success_rate, scipy_s_per_path, scipy_success_rate and ratio.
+"""
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import landing_jax
+from landing_jax.baselines.scipy_quadrotor import space_marching
+from landing_jax.models.quadrotor import sample_initial_states
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--scipy-count", type=int, default=8)
+    parser.add_argument("--n-steps", type=int, default=30)
+    parser.add_argument("--out", default="results/bench_pipeline.json")
+    args = parser.parse_args(argv)
+
+    x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.batch))
+    options = dict(n_steps=args.n_steps)
+    t0 = time.perf_counter()
+    jax.block_until_ready(landing_jax.solve(x0, **options).tf)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sol = landing_jax.solve(x0.copy(), **options)
+    jax.block_until_ready(sol.tf)
+    ours_s = (time.perf_counter() - t0) / args.batch
+    success = np.asarray(sol.success)
+
+    scipy_ok, scipy_cost, t0 = [], [], time.perf_counter()
+    for x in x0[: args.scipy_count]:
+        r = space_marching(x, tf_guess=24.0, K=60)
+        scipy_ok.append(r.success)
+        scipy_cost.append(r.result.cost if r.success else np.nan)
+    scipy_s = (time.perf_counter() - t0) / max(1, args.scipy_count)
+    cost = np.asarray(sol.cost)[: args.scipy_count]
+    both = np.asarray(scipy_ok) & success[: args.scipy_count]
+    out = {
+        "batch": args.batch,
+        "n_steps": args.n_steps,
+        "s_per_path": ours_s,
+        "success_rate": float(success.mean()),
+        "scipy_s_per_path": scipy_s,
+        "scipy_success_rate": float(np.mean(scipy_ok)) if scipy_ok else float("nan"),
+        "ratio": scipy_s / ours_s,
+        "scipy_count": args.scipy_count,
+        "max_cost_excess_over_scipy": float(np.max((cost - np.asarray(scipy_cost))[both] / cost[both]))
+        if both.any() else float("nan"),
+        "mean_homotopy_steps": float(np.asarray(sol.homotopy_steps)[success].mean()),
+        "mean_iterations": float(np.asarray(sol.iterations)[success].mean()),
+        "failures": {r: int(n) for r, n in zip(*np.unique(np.asarray(sol.reasons)[~success], return_counts=True))},
+        "compile_s": compile_s,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "device": jax.devices()[0].platform,
+    }
+    print(f"landing_jax: {ours_s:.3f} s/path, success {out['success_rate']:.3f} (batch {args.batch})")
+    print(f"scipy Alg.3: {scipy_s:.3f} s/path, success {out['scipy_success_rate']:.3f} "
+          f"({args.scipy_count} states); ratio {out['ratio']:.1f}x")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

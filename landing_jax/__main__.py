@@ -1,0 +1,7 @@
+"""`python -m landing_jax ...`: see `landing_jax.cli`."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,174 @@
+"""Command line: `python -m landing_jax {solve,dataset,train-tf} ...` (`--help` on each)."""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+SOLUTION_KEYS = ("x0", "success", "status", "tf", "cost", "t", "x", "lam", "u", "thrust",
+                 "cost_to_go", "error", "iterations", "homotopy_steps", "candidate")
+
+
+class UsageError(Exception):
+    """An unusable input: the CLI exits with status 2 and this one-line reason."""
+
+
+def _load_x0(path: str) -> np.ndarray:
+    try:
+        x0 = np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is a usage error
+        raise UsageError(f"cannot read {path}: {type(e).__name__}: {e}") from None
+    if not isinstance(x0, np.ndarray):
+        raise UsageError(f"{path} holds an archive, not one (B, 12) or (12,) array")
+    if x0.ndim == 1:
+        x0 = x0[None]
+    if x0.ndim != 2 or x0.shape[1] != 12 or x0.shape[0] == 0:
+        raise UsageError(f"{path} holds shape {x0.shape}; expected (B, 12) or (12,)")
+    if not np.issubdtype(x0.dtype, np.number):
+        raise UsageError(f"{path} holds dtype {x0.dtype}; expected floating point numbers")
+    return x0.astype(np.float64)
+
+
+def _solve_in_chunks(x0: np.ndarray, batch_size: int, progress: bool, options: dict) -> dict:
+    from tqdm.auto import tqdm
+
+    import landing_jax
+
+    parts = []
+    for start in tqdm(range(0, x0.shape[0], batch_size), desc="solving", unit="batch",
+                      disable=not progress):
+        chunk = x0[start : start + batch_size]
+        n = chunk.shape[0]
+        if n < batch_size and x0.shape[0] > batch_size:
+            # Pad the last chunk so that every chunk reuses one compiled program.
+            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch_size - n, 0)])
+        sol = landing_jax.solve(chunk, **options)
+        parts.append({k: np.asarray(getattr(sol, k))[:n] for k in SOLUTION_KEYS})
+    return {k: np.concatenate([p[k] for p in parts]) for k in SOLUTION_KEYS}
+
+
+def _cmd_solve(args) -> int:
+    import jax
+
+    from .models.quadrotor import sample_initial_states
+
+    if (args.x0 is None) == (args.random is None):
+        raise UsageError("give exactly one of --x0 IN.npy or --random N")
+    if args.x0 is not None:
+        x0 = _load_x0(args.x0)
+    else:
+        if args.random < 1:
+            raise UsageError("--random needs N >= 1")
+        x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.random))
+    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times}
+    out = _solve_in_chunks(x0, args.batch_size, not args.no_progress, options)
+    from ._status import status_messages
+
+    out["reason"] = status_messages(out["status"])
+    path = Path(args.out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **out)
+    tmp.replace(path)
+    n_ok = int(out["success"].sum())
+    print(f"solved {n_ok}/{len(x0)} paths; wrote {path}")
+    for i in np.flatnonzero(~out["success"])[:10]:
+        print(f"  row {i}: {out['reason'][i]}")
+    return 0
+
+
+def _cmd_dataset(args) -> int:
+    from .data import export_pairs, generate_dataset
+
+    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times}
+    out = generate_dataset(args.out, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
+                           progress=not args.no_progress, solve_kwargs=options)
+    pairs = export_pairs(out)
+    with np.load(pairs) as p:
+        print(f"dataset in {out}: {int(p['n_success'])}/{args.n_paths} paths, "
+              f"{p['x'].shape[0]} pairs in {pairs}")
+    return 0
+
+
+def _cmd_train_tf(args) -> int:
+    import jax
+
+    from .data import load_dataset
+    from .tf_predictor import fit_linear, save_predictor, train_mlp
+
+    try:
+        data = load_dataset(args.dataset)
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(f"cannot load dataset {args.dataset}: {e}") from None
+    ok = data["success"].astype(bool)
+    x0, tf = data["x0"][ok], data["tf"][ok]
+    if args.pairs:
+        # Every state of an optimal path with its remaining time (principle of optimality).
+        x0 = data["x"][ok].reshape(-1, 12)
+        tf = (data["tf"][ok][:, None] - data["t"][ok]).reshape(-1)
+        keep = tf > 1e-6
+        x0, tf = x0[keep], tf[keep]
+    if x0.shape[0] < 2:
+        raise UsageError(f"dataset {args.dataset} has {x0.shape[0]} usable samples")
+    linear = fit_linear(x0, tf)
+    model, history = train_mlp(x0, tf, key=jax.random.key(args.seed), epochs=args.epochs,
+                               learning_rate=args.learning_rate, batch_size=args.batch_size)
+    save_predictor(args.out, model)
+    lin_rmse = float(np.sqrt(np.mean((np.asarray(linear(x0)) - tf) ** 2)))
+    print(f"trained on {x0.shape[0]} samples: MLP validation RMSE {history['val_rmse'][-1]:.3f} s, "
+          f"linear fit RMSE {lin_rmse:.3f} s; wrote {args.out}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m landing_jax", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def solver_options(p):
+        p.add_argument("--n-steps", type=int, default=30, help="space-marching steps (default 30)")
+        p.add_argument("--n-nodes", type=int, default=81, help="collocation mesh nodes (default 81)")
+        p.add_argument("--n-times", type=int, default=100, help="samples per returned path")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("solve", help="solve landings from given or random initial states")
+    p.add_argument("--x0", help=".npy file holding (B, 12) or (12,) initial states")
+    p.add_argument("--random", type=int, help="solve N random states of the initial set")
+    p.add_argument("--seed", type=int, default=0, help="seed for --random (default 0)")
+    p.add_argument("--out", default="results/solution.npz", help="output .npz")
+    p.add_argument("--batch-size", type=int, default=64, help="paths per compiled batch")
+    solver_options(p)
+    p.set_defaults(run=_cmd_solve)
+
+    p = sub.add_parser("dataset", help="generate an optimal-trajectory dataset (chunked, resumable)")
+    p.add_argument("--out", default="results/dataset", help="output folder")
+    p.add_argument("--n-paths", type=int, default=300, help="random initial states (default 300)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk-size", type=int, default=32)
+    solver_options(p)
+    p.set_defaults(run=_cmd_dataset)
+
+    p = sub.add_parser("train-tf", help="train the t_f network on a dataset")
+    p.add_argument("--dataset", required=True, help="folder written by `dataset`")
+    p.add_argument("--out", default="results/tf_mlp.eqx", help="output weight file")
+    p.add_argument("--epochs", type=int, default=500)
+    p.add_argument("--learning-rate", type=float, default=2e-3)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pairs", action="store_true",
+                   help="train on every state of each path (time to go), not only x0")
+    p.set_defaults(run=_cmd_train_tf)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,194 @@
+"""The whole method for a batch of initial states, as one jit-compiled function.
+
+For each x0 the pipeline builds C candidate homotopies (one per candidate marching final
+time: by default the paper's t_f = 24 and the t_f predictor's value at x0), runs them all as one
+batch of B * C paths (geometric space marching of the fixed-time problem, then the free-time
+solve), checks every candidate strictly, and keeps the cheapest verified extremal per x0.
+Several extremals per state are common (findings.md), so comparing candidates is part of
+solving, not an extra.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._status import Status
+from ..bvp import CollocationSolver
+from ..bvp._mesh import hermite_evaluate
+from ..continuation import geometric_schedule, space_march, uniform_schedule
+from ..models import Quadrotor
+from ..ocp import LandingArgs, PontryaginBVP
+from ..tf_predictor import AbstractTfPredictor, ConstantTfPredictor
+from ._solution import LandingSolution
+
+#: |theta| above this is refused: the Euler-angle kinematics is singular at pi/2.
+MAX_PITCH = 1.4
+
+_GAUSS_NODES = jnp.array([-0.7745966692414834, 0.0, 0.7745966692414834])
+_GAUSS_WEIGHTS = jnp.array([5.0, 8.0, 5.0]) / 9.0
+
+
+class LandingPipeline(eqx.Module):
+    """Space marching + free-time solve over candidate homotopies, with strict checks.
+
+    **Fields:**
+    - `model`: the quadrotor.
+    - `tf_predictor`: predicts t_f from x0 (a candidate marching time and the free-time guess).
+    - `march_times`: fixed candidate marching final times, besides the predictor's own value.
+    - `n_steps`, `schedule`: marching steps and "geometric" (from `march_start`) or "uniform".
+    - `n_nodes`: mesh nodes; `tol`: collocation tolerance of the final free-time solve;
+      `march_tol`: looser tolerance of the intermediate marching steps (they are warm starts).
+    - `bc_tol`: tolerance on the boundary, transversality and H(t_f) = 0 residuals.
+    - `n_times`: samples per path of the returned trajectories, uniform in [0, t_f].
+    """
+
+    model: Quadrotor
+    tf_predictor: AbstractTfPredictor
+    march_times: tuple[float, ...] = eqx.field(static=True, default=(24.0,))
+    use_predictor_candidate: bool = eqx.field(static=True, default=True)
+    n_steps: int = eqx.field(static=True, default=30)
+    schedule: str = eqx.field(static=True, default="geometric")
+    march_start: float = eqx.field(static=True, default=1e-3)
+    n_nodes: int = eqx.field(static=True, default=81)
+    tol: float = eqx.field(static=True, default=1e-3)
+    march_tol: float = eqx.field(static=True, default=1e-2)
+    bc_tol: float = eqx.field(static=True, default=1e-6)
+    n_times: int = eqx.field(static=True, default=100)
+
+    @property
+    def n_candidates(self) -> int:
+        return len(self.march_times) + int(self.use_predictor_candidate)
+
+    def _schedule(self):
+        if self.schedule == "geometric":
+            return geometric_schedule(self.n_steps, self.march_start)
+        if self.schedule == "uniform":
+            return uniform_schedule(self.n_steps)
+        raise ValueError(f"unknown schedule {self.schedule!r}")
+
+    def input_status(self, x0: Float[Array, "B 12"]):
+        """Return the per-row status of the input: INVALID_INPUT, SINGULAR_ATTITUDE or SUCCESS."""
+        finite = jnp.all(jnp.isfinite(x0), axis=-1)
+        singular = jnp.abs(jnp.where(finite, x0[:, 7], 0.0)) > MAX_PITCH
+        status = jnp.where(finite, Status.SUCCESS, Status.INVALID_INPUT)
+        return jnp.where(finite & singular, Status.SINGULAR_ATTITUDE, status).astype(jnp.int32)
+
+    def __call__(self, x0: Float[Array, "B 12"]) -> LandingSolution:
+        """Solve the landing problem from each row of x0 (B, 12); see `LandingSolution`."""
+        batch = x0.shape[0]
+        dtype = x0.dtype
+        in_status = self.input_status(x0)
+        valid = in_status == Status.SUCCESS
+        # Bad rows are replaced by a harmless state so that nothing non-finite enters the batch;
+        # they are reported failed with their input status.
+        safe_x0 = jnp.where(valid[:, None], x0, jnp.zeros(12, dtype).at[2].set(10.0))
+        tf_pred = jnp.clip(self.tf_predictor(safe_x0).astype(dtype), 1.0, 60.0)
+
+        times = [jnp.full(batch, t, dtype) for t in self.march_times]
+        if self.use_predictor_candidate:
+            times.append(tf_pred)
+        n_cand = len(times)
+        cand_tf = jnp.concatenate(times)  # (C B,), candidate-major
+        cand_x0 = jnp.tile(safe_x0, (n_cand, 1))
+        cand_valid = jnp.tile(valid, n_cand)
+
+        fixed = PontryaginBVP(self.model, free_time=False)
+        free = PontryaginBVP(self.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        march_solver = CollocationSolver(tol=self.march_tol)
+        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
+
+        march = space_march(march_solver, fixed, cand_x0, cand_tf, self._schedule(), self.n_nodes,
+                            active=cand_valid)
+        guess = march.solution
+        sol = final_solver.solve(free, guess.tau, guess.y, cand_tf[:, None],
+                                 LandingArgs(cand_x0, cand_tf), active=march.reached)
+        tf = sol.p[:, 0]
+        status = jnp.where(march.reached, sol.status, Status.CONTINUATION_FAILED)
+        status = jnp.where(march.reached & sol.success & ~(tf > 0), Status.NEGATIVE_FINAL_TIME, status)
+        status = jnp.where(cand_valid, status, jnp.tile(in_status, n_cand))
+        ok = status == Status.SUCCESS
+
+        cost = jax.vmap(self._cost, in_axes=(None, 0, 0, 0, 0))(free, sol.tau, sol.y, sol.f, tf)
+        ok = ok & jnp.isfinite(cost)
+        status = jnp.where((status == Status.SUCCESS) & ~ok, Status.NONFINITE, status)
+
+        # The cheapest verified candidate per x0; a failed x0 reports its first candidate's reason.
+        cost_c = jnp.where(ok, cost, jnp.inf).reshape(n_cand, batch)
+        best = jnp.argmin(cost_c, axis=0)
+        pick = best * batch + jnp.arange(batch)
+        success = ok[pick]
+        first_fail = jnp.where(success, pick, jnp.arange(batch))
+        status_out = jnp.where(success, Status.SUCCESS, status[first_fail]).astype(jnp.int32)
+
+        take = lambda a: a[pick]
+        tau, y, f = take(sol.tau), take(sol.y), take(sol.f)
+        tf_out = take(tf)
+        s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
+        ys = jax.vmap(lambda t, y, f: hermite_evaluate(t, y, f, s)[0])(tau, y, f)
+        xs, lams = ys[..., :12], ys[..., 12:]
+        pmp = free.pmp
+        us = jax.vmap(jax.vmap(pmp.optimal_control))(xs, lams)
+        thrust = self.model.rotor_thrusts(us)
+        ctg = jax.vmap(self._cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(free, tau, y, f, tf_out, s)
+        nan = jnp.nan
+
+        def masked(a):
+            m = success.reshape(success.shape + (1,) * (a.ndim - 1))
+            return jnp.where(m, a, nan)
+
+        return LandingSolution(
+            x0=x0,
+            success=success,
+            status=status_out,
+            tf=masked(tf_out),
+            cost=masked(take(cost)),
+            t=masked(s[None] * tf_out[:, None]),
+            x=masked(xs),
+            lam=masked(lams),
+            u=masked(us),
+            thrust=masked(thrust),
+            cost_to_go=masked(ctg),
+            error=take(sol.error),
+            iterations=take(sol.iterations) + march.iterations[pick],
+            homotopy_steps=march.steps[pick],
+            candidate=jnp.where(success, best, -1).astype(jnp.int32),
+        )
+
+    # ---- quadrature of the running cost on the solution's interpolant ------------------------
+    def _running_cost(self, pmp, y):
+        x, lam = y[:12], y[12:]
+        return self.model.running_cost(x, pmp.optimal_control(x, lam))
+
+    def _integral(self, pmp, tau, y, f, a, b):
+        """int_a^b L dtau by 3-point Gauss-Legendre on the cubic interpolant, for a, b (M,)."""
+        mid, half = 0.5 * (a + b), 0.5 * (b - a)
+        nodes = mid[:, None] + half[:, None] * _GAUSS_NODES.astype(tau.dtype)
+        values = hermite_evaluate(tau, y, f, nodes.ravel())[0]
+        l = jax.vmap(lambda z: self._running_cost(pmp, z))(values).reshape(nodes.shape)
+        return half * (l @ _GAUSS_WEIGHTS.astype(tau.dtype))
+
+    def _cost(self, bvp, tau, y, f, tf):
+        """Return the cost t_f * int_0^1 L dtau (Gauss on each mesh interval)."""
+        return tf * jnp.sum(self._integral(bvp.pmp, tau, y, f, tau[:-1], tau[1:]))
+
+    def _cost_to_go(self, bvp, tau, y, f, tf, s):
+        """Return V at the scaled times s (M,): t_f * int_s^1 L dtau."""
+        pieces = self._integral(bvp.pmp, tau, y, f, tau[:-1], tau[1:])
+        after = jnp.concatenate([jnp.cumsum(pieces[::-1])[::-1], jnp.zeros(1, tau.dtype)])
+        i = jnp.clip(jnp.searchsorted(tau, s, side="right") - 1, 0, tau.shape[0] - 2)
+        head = self._integral(bvp.pmp, tau, y, f, s, tau[i + 1])
+        return tf * (head + after[i + 1])
+
+
+def default_pipeline(**options) -> LandingPipeline:
+    """Return the shipped default pipeline (options override its fields)."""
+    from ..tf_predictor import default_predictor
+
+    predictor = options.pop("tf_predictor", None)
+    if predictor is None:
+        predictor = default_predictor()
+    return LandingPipeline(model=options.pop("model", Quadrotor()), tf_predictor=predictor, **options)
+
+
+__all__ = ["LandingPipeline", "default_pipeline", "ConstantTfPredictor"]

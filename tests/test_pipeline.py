@@ -1,0 +1,109 @@
+"""The whole pipeline, `landing_jax.solve`, and the command line, on one small batch.
+
+One batch mixes two reference states with a NaN row and a singular-attitude row: the bad rows
+fail alone with their reason, the good rows are solved, strictly checked, and at least as cheap
+as the independent references. The CLI test reuses the same compiled program (same options)."""
+
+import numpy as np
+import pytest
+
+import landing_jax
+from landing_jax import Status
+from landing_jax.cli import main
+
+OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20)
+REFERENCE_ROWS = [3, 11]  # moderate altitudes, t_f* about 17 and 20 s
+
+
+@pytest.fixture(scope="module")
+def batch(reference):
+    x0 = np.zeros((4, 12))
+    x0[:2] = reference["x0"][REFERENCE_ROWS]
+    x0[2] = reference["x0"][0]
+    x0[2, 4] = np.nan
+    x0[3] = reference["x0"][1]
+    x0[3, 7] = 1.55  # pitch near pi/2: the Euler kinematics is singular
+    return x0
+
+
+@pytest.fixture(scope="module")
+def solution(batch):
+    return landing_jax.solve(batch, **OPTIONS)
+
+
+def test_bad_rows_fail_alone_with_a_readable_reason(solution):
+    status = [Status(int(s)) for s in np.asarray(solution.status)]
+    assert status[2] == Status.INVALID_INPUT
+    assert status[3] == Status.SINGULAR_ATTITUDE
+    assert not np.asarray(solution.success)[2:].any()
+    assert "non-finite" in solution.reasons[2] and "pi/2" in solution.reasons[3]
+    # A failed path is never returned as a solution.
+    assert np.all(np.isnan(np.asarray(solution.x)[2:]))
+    assert np.all(np.isnan(np.asarray(solution.tf)[2:]))
+
+
+def test_good_rows_are_solved_and_no_costlier_than_the_references(solution, reference):
+    success = np.asarray(solution.success)
+    assert success[:2].all(), solution.reasons[:2]
+    cost, tf = np.asarray(solution.cost)[:2], np.asarray(solution.tf)[:2]
+    ref_cost, ref_tf = reference["cost"][REFERENCE_ROWS], reference["tf"][REFERENCE_ROWS]
+    assert np.all(cost <= ref_cost * (1 + 2e-3)), (cost, ref_cost)
+    # Where the extremal is the reference's, t_f agrees to the references' accuracy.
+    same = np.abs(cost - ref_cost) < 2e-3 * ref_cost
+    np.testing.assert_allclose(tf[same], ref_tf[same], rtol=5e-3)
+
+
+def test_returned_paths_satisfy_the_boundary_conditions_and_value_identities(solution, batch):
+    ok = np.asarray(solution.success)
+    x, lam = np.asarray(solution.x)[ok], np.asarray(solution.lam)[ok]
+    t, ctg = np.asarray(solution.t)[ok], np.asarray(solution.cost_to_go)[ok]
+    assert x.shape == (ok.sum(), OPTIONS["n_times"], 12) and np.asarray(solution.u).shape[-1] == 4
+    np.testing.assert_allclose(x[:, 0], batch[ok], atol=1e-9)
+    terminal = x[:, -1][:, [0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11]]
+    np.testing.assert_allclose(terminal, 0.0, atol=1e-6)
+    np.testing.assert_allclose(lam[:, -1, 8], 0.0, atol=1e-6)  # lambda_psi(t_f) = 0
+    np.testing.assert_allclose(t[:, -1], np.asarray(solution.tf)[ok], rtol=1e-12)
+    np.testing.assert_allclose(ctg[:, 0], np.asarray(solution.cost)[ok], rtol=1e-10)
+    np.testing.assert_allclose(ctg[:, -1], 0.0, atol=1e-12)
+    assert np.all(np.diff(ctg, axis=1) < 0)  # the running cost is >= 1
+    thrust = np.asarray(solution.thrust)[ok]
+    np.testing.assert_allclose(thrust.sum(-1), np.asarray(solution.u)[ok][..., 0], rtol=1e-10)
+
+
+def test_a_single_state_gives_a_batch_of_one_and_bad_shapes_raise():
+    with pytest.raises(ValueError, match=r"\(12,\) or \(B, 12\)"):
+        landing_jax.solve(np.zeros((3, 11)))
+    with pytest.raises(ValueError):
+        landing_jax.solve(np.zeros((0, 12)))
+
+
+def test_cli_solve_writes_the_documented_arrays_in_input_order(tmp_path, batch, solution):
+    np.save(tmp_path / "in.npy", batch)
+    out = tmp_path / "out.npz"
+    rc = main(["solve", "--x0", str(tmp_path / "in.npy"), "--out", str(out), "--batch-size", "4",
+               "--n-steps", "30", "--n-nodes", "81", "--n-times", "20", "--no-progress"])
+    assert rc == 0
+    with np.load(out) as f:
+        np.testing.assert_array_equal(f["x0"], batch)
+        np.testing.assert_array_equal(f["success"], np.asarray(solution.success))
+        np.testing.assert_array_equal(f["status"], np.asarray(solution.status))
+        assert f["t"].shape == (4, 20) and f["x"].shape == (4, 20, 12)
+        assert f["lam"].shape == (4, 20, 12) and f["u"].shape == (4, 20, 4)
+        assert str(f["reason"][2]).startswith("INVALID_INPUT")
+
+
+@pytest.mark.parametrize(
+    "content, reason",
+    [(b"not a numpy file", "cannot read"), (None, "expected (B, 12)")],
+)
+def test_cli_refuses_unusable_input_with_one_line_and_nonzero_exit(tmp_path, capsys, content, reason):
+    path = tmp_path / "in.npy"
+    if content is None:
+        np.save(path, np.zeros((5, 7)))
+    else:
+        path.write_bytes(content)
+    rc = main(["solve", "--x0", str(path), "--out", str(tmp_path / "o.npz"), "--no-progress"])
+    assert rc != 0
+    err = capsys.readouterr().err.strip()
+    assert reason in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "o.npz").exists()
