@@ -6,9 +6,10 @@ import jax
 # arrays to run in single precision.
 jax.config.update("jax_enable_x64", True)
 
-from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor  # noqa: E402
+from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor, validation  # noqa: E402
 from ._status import Status, status_messages  # noqa: E402
 from .pipeline import LandingPipeline, LandingSolution, solve  # noqa: E402
+from .validation import Verification, verify  # noqa: E402
 
 __all__ = [
     "LandingPipeline",
@@ -23,4 +24,7 @@ __all__ = [
     "solve",
     "status_messages",
     "tf_predictor",
+    "validation",
+    "Verification",
+    "verify",
 ]

@@ -61,11 +61,18 @@ def _cmd_solve(args) -> int:
         if args.random < 1:
             raise UsageError("--random needs N >= 1")
         x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.random))
-    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times}
+    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
+               "tf_predictor": args.tf_predictor}
     out = _solve_in_chunks(x0, args.batch_size, not args.no_progress, options)
     from ._status import status_messages
 
     out["reason"] = status_messages(out["status"])
+    if not args.no_verify:
+        import landing_jax
+
+        check = landing_jax.verify(argparse.Namespace(**out))
+        for key in ("defect", "landing_error", "cost_rel_gap", "passed"):
+            out[f"verify_{key}"] = np.asarray(getattr(check, key))
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
@@ -73,6 +80,12 @@ def _cmd_solve(args) -> int:
     tmp.replace(path)
     n_ok = int(out["success"].sum())
     print(f"solved {n_ok}/{len(x0)} paths; wrote {path}")
+    if not args.no_verify and n_ok:
+        ok = out["success"]
+        print(f"verified {int(out['verify_passed'].sum())}/{n_ok} successes independently: "
+              f"max segment defect {np.nanmax(out['verify_defect'][ok]):.1e}, max landing error "
+              f"{np.nanmax(out['verify_landing_error'][ok]):.1e}, max cost gap "
+              f"{np.nanmax(out['verify_cost_rel_gap'][ok]):.1e}")
     for i in np.flatnonzero(~out["success"])[:10]:
         print(f"  row {i}: {out['reason'][i]}")
     return 0
@@ -81,7 +94,8 @@ def _cmd_solve(args) -> int:
 def _cmd_dataset(args) -> int:
     from .data import export_pairs, generate_dataset
 
-    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times}
+    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
+               "tf_predictor": args.tf_predictor}
     out = generate_dataset(args.out, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
                            progress=not args.no_progress, solve_kwargs=options)
     pairs = export_pairs(out)
@@ -130,6 +144,8 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--n-nodes", type=int, default=81, help="collocation mesh nodes (default 81)")
         p.add_argument("--n-times", type=int, default=100, help="samples per returned path")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--tf-predictor", default="default",
+                       help="'default' (shipped network), 'linear' (least-squares fit) or a saved file")
 
     p = sub.add_parser("solve", help="solve landings from given or random initial states")
     p.add_argument("--x0", help=".npy file holding (B, 12) or (12,) initial states")
@@ -137,6 +153,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed for --random (default 0)")
     p.add_argument("--out", default="results/solution.npz", help="output .npz")
     p.add_argument("--batch-size", type=int, default=64, help="paths per compiled batch")
+    p.add_argument("--no-verify", action="store_true",
+                   help="skip the independent diffrax verification of each success")
     solver_options(p)
     p.set_defaults(run=_cmd_solve)
 

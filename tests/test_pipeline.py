@@ -4,6 +4,8 @@ One batch mixes two reference states with a NaN row and a singular-attitude row:
 fail alone with their reason, the good rows are solved, strictly checked, and at least as cheap
 as the independent references. The CLI test reuses the same compiled program (same options)."""
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ import landing_jax
 from landing_jax import Status
 from landing_jax.cli import main
 
-OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20)
+OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default")
 REFERENCE_ROWS = [3, 11]  # moderate altitudes, t_f* about 17 and 20 s
 
 
@@ -107,3 +109,20 @@ def test_cli_refuses_unusable_input_with_one_line_and_nonzero_exit(tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert reason in err and len(err.splitlines()) == 1
     assert not (tmp_path / "o.npz").exists()
+
+
+def test_independent_verification_passes_the_solutions_and_catches_a_perturbed_one(solution):
+    """diffrax re-integration segment by segment: defects below 1e-4, landing error below 1e-6,
+    cost gap below 1e-4 on every success; a 1e-3 kick to the costate mid-path is caught."""
+    check = landing_jax.verify(solution)
+    ok = np.asarray(solution.success)
+    assert np.asarray(check.passed)[ok].all()
+    assert not np.asarray(check.passed)[~ok].any()
+    assert np.all(np.asarray(check.defect)[ok] < 1e-4)
+    assert np.all(np.asarray(check.landing_error)[ok] < 1e-6)
+    assert np.all(np.asarray(check.cost_rel_gap)[ok] < 1e-4)
+    kicked = np.array(solution.lam)
+    kicked[:, 10, 5] += 1e-3 * np.maximum(1.0, np.abs(kicked[:, 10, 5]))
+    bad = landing_jax.verify(eqx.tree_at(lambda s: s.lam, solution, jnp.asarray(kicked)))
+    assert not np.asarray(bad.passed)[ok].any()
+    assert np.all(np.asarray(bad.costate_defect)[ok] > 1e-4)

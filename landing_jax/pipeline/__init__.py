@@ -33,10 +33,11 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
     if x0.ndim != 2 or x0.shape[-1] != 12 or x0.shape[0] == 0:
         raise ValueError(f"x0 must have shape (12,) or (B, 12) with B >= 1, got {np.shape(x0)}")
     if pipeline is None:
-        key = tuple(sorted((k, v) for k, v in options.items() if k != "tf_predictor"))
-        if "tf_predictor" in options or key not in _DEFAULT:
+        hashable = not isinstance(options.get("tf_predictor"), eqx.Module)
+        key = tuple(sorted(options.items())) if hashable else None
+        if key is None or key not in _DEFAULT:
             pipeline = default_pipeline(**options)
-            if "tf_predictor" not in options:
+            if key is not None:
                 _DEFAULT[key] = pipeline
         else:
             pipeline = _DEFAULT[key]

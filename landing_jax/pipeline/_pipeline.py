@@ -40,6 +40,8 @@ class LandingPipeline(eqx.Module):
     - `n_nodes`: mesh nodes; `tol`: collocation tolerance of the final free-time solve;
       `march_tol`: looser tolerance of the intermediate marching steps (they are warm starts).
     - `bc_tol`: tolerance on the boundary, transversality and H(t_f) = 0 residuals.
+    - `refine_fraction`: size of the sub-batch re-solved on a twice finer mesh when the error
+      estimate of the final solve is above tol (as a fraction of the candidate batch).
     - `n_times`: samples per path of the returned trajectories, uniform in [0, t_f].
     """
 
@@ -55,6 +57,7 @@ class LandingPipeline(eqx.Module):
     march_tol: float = eqx.field(static=True, default=1e-2)
     bc_tol: float = eqx.field(static=True, default=1e-6)
     n_times: int = eqx.field(static=True, default=100)
+    refine_fraction: float = eqx.field(static=True, default=0.125)
 
     @property
     def n_candidates(self) -> int:
@@ -103,57 +106,81 @@ class LandingPipeline(eqx.Module):
         guess = march.solution
         sol = final_solver.solve(free, guess.tau, guess.y, cand_tf[:, None],
                                  LandingArgs(cand_x0, cand_tf), active=march.reached)
-        tf = sol.p[:, 0]
-        status = jnp.where(march.reached, sol.status, Status.CONTINUATION_FAILED)
-        status = jnp.where(march.reached & sol.success & ~(tf > 0), Status.NEGATIVE_FINAL_TIME, status)
-        status = jnp.where(cand_valid, status, jnp.tile(in_status, n_cand))
+        s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
+        out = self._summarise(free, sol, s)
+        out["status"] = jnp.where(march.reached, out["status"], Status.CONTINUATION_FAILED)
+
+        # Paths whose only fault is the error estimate get a second solve on a mesh of 2N - 1
+        # nodes (each interval halved), in a compacted sub-batch: static shapes, small cost.
+        needs = out["status"] == Status.TOLERANCE_NOT_MET
+        sub_batch = max(1, int(round(self.refine_fraction * needs.shape[0])))
+        idx = jnp.argsort(~needs, stable=True)[:sub_batch]
+        active = needs[idx]
+        fine_tau = jax.vmap(_halve_intervals)(sol.tau[idx])
+        fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(
+            sol.tau[idx], sol.y[idx], sol.f[idx], fine_tau
+        )
+        sub_args = LandingArgs(cand_x0[idx], cand_tf[idx])
+        fine = final_solver.solve(free, fine_tau, fine_y, sol.p[idx], sub_args, active=active)
+        fine_out = self._summarise(free, fine, s)
+        fine_out["iterations"] = fine_out["iterations"] + out["iterations"][idx]
+        better = active & (fine_out["status"] == Status.SUCCESS)
+        for key, value in fine_out.items():
+            m = better.reshape(better.shape + (1,) * (value.ndim - 1))
+            out[key] = out[key].at[idx].set(jnp.where(m, value, out[key][idx]))
+
+        status = jnp.where(cand_valid, out["status"], jnp.tile(in_status, n_cand))
         ok = status == Status.SUCCESS
 
-        cost = jax.vmap(self._cost, in_axes=(None, 0, 0, 0, 0))(free, sol.tau, sol.y, sol.f, tf)
-        ok = ok & jnp.isfinite(cost)
-        status = jnp.where((status == Status.SUCCESS) & ~ok, Status.NONFINITE, status)
-
         # The cheapest verified candidate per x0; a failed x0 reports its first candidate's reason.
-        cost_c = jnp.where(ok, cost, jnp.inf).reshape(n_cand, batch)
+        cost_c = jnp.where(ok, out["cost"], jnp.inf).reshape(n_cand, batch)
         best = jnp.argmin(cost_c, axis=0)
         pick = best * batch + jnp.arange(batch)
         success = ok[pick]
         first_fail = jnp.where(success, pick, jnp.arange(batch))
         status_out = jnp.where(success, Status.SUCCESS, status[first_fail]).astype(jnp.int32)
-
         take = lambda a: a[pick]
-        tau, y, f = take(sol.tau), take(sol.y), take(sol.f)
-        tf_out = take(tf)
-        s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
-        ys = jax.vmap(lambda t, y, f: hermite_evaluate(t, y, f, s)[0])(tau, y, f)
+        ys = take(out["ys"])
         xs, lams = ys[..., :12], ys[..., 12:]
-        pmp = free.pmp
-        us = jax.vmap(jax.vmap(pmp.optimal_control))(xs, lams)
-        thrust = self.model.rotor_thrusts(us)
-        ctg = jax.vmap(self._cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(free, tau, y, f, tf_out, s)
-        nan = jnp.nan
+        us = jax.vmap(jax.vmap(free.pmp.optimal_control))(xs, lams)
+        tf_out = take(out["tf"])
 
         def masked(a):
             m = success.reshape(success.shape + (1,) * (a.ndim - 1))
-            return jnp.where(m, a, nan)
+            return jnp.where(m, a, jnp.nan)
 
         return LandingSolution(
             x0=x0,
             success=success,
             status=status_out,
             tf=masked(tf_out),
-            cost=masked(take(cost)),
+            cost=masked(take(out["cost"])),
             t=masked(s[None] * tf_out[:, None]),
             x=masked(xs),
             lam=masked(lams),
             u=masked(us),
-            thrust=masked(thrust),
-            cost_to_go=masked(ctg),
-            error=take(sol.error),
-            iterations=take(sol.iterations) + march.iterations[pick],
+            thrust=masked(self.model.rotor_thrusts(us)),
+            cost_to_go=masked(take(out["ctg"])),
+            error=take(out["error"]),
+            iterations=take(out["iterations"]) + march.iterations[pick],
             homotopy_steps=march.steps[pick],
             candidate=jnp.where(success, best, -1).astype(jnp.int32),
         )
+
+    def _summarise(self, bvp, sol, s):
+        """Per-path status (strict), t_f, cost, samples of y and V at scaled times s."""
+        tf = sol.p[:, 0]
+        cost = jax.vmap(self._cost, in_axes=(None, 0, 0, 0, 0))(bvp, sol.tau, sol.y, sol.f, tf)
+        ys = jax.vmap(lambda t, y, f: hermite_evaluate(t, y, f, s)[0])(sol.tau, sol.y, sol.f)
+        ctg = jax.vmap(self._cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(
+            bvp, sol.tau, sol.y, sol.f, tf, s
+        )
+        status = sol.status
+        status = jnp.where(sol.success & ~(tf > 0), Status.NEGATIVE_FINAL_TIME, status)
+        finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(ys), axis=(1, 2))
+        status = jnp.where((status == Status.SUCCESS) & ~finite, Status.NONFINITE, status)
+        return dict(status=status.astype(jnp.int32), tf=tf, cost=cost, ys=ys, ctg=ctg,
+                    error=sol.error, iterations=sol.iterations)
 
     # ---- quadrature of the running cost on the solution's interpolant ------------------------
     def _running_cost(self, pmp, y):
@@ -181,13 +208,27 @@ class LandingPipeline(eqx.Module):
         return tf * (head + after[i + 1])
 
 
+def _halve_intervals(tau):
+    """Return the mesh with every interval halved, (2N - 1,)."""
+    mid = 0.5 * (tau[1:] + tau[:-1])
+    return jnp.concatenate([jnp.stack([tau[:-1], mid], axis=1).ravel(), tau[-1:]])
+
+
 def default_pipeline(**options) -> LandingPipeline:
-    """Return the shipped default pipeline (options override its fields)."""
-    from ..tf_predictor import default_predictor
+    """Return the shipped default pipeline (options override its fields).
+
+    `tf_predictor` may be a predictor, "default" (the shipped network), "linear" (the
+    reference least-squares fit) or the path of a saved predictor.
+    """
+    from ..tf_predictor import default_predictor, load_predictor, reference_linear_predictor
 
     predictor = options.pop("tf_predictor", None)
-    if predictor is None:
+    if predictor is None or predictor == "default":
         predictor = default_predictor()
+    elif predictor == "linear":
+        predictor = reference_linear_predictor()
+    elif isinstance(predictor, str):
+        predictor = load_predictor(predictor)
     return LandingPipeline(model=options.pop("model", Quadrotor()), tf_predictor=predictor, **options)
 
 
