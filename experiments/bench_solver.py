@@ -84,7 +84,7 @@ def run_scipy(x0, tf, tau_ref, y_ref, tol, count):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--batch", type=int, default=256, help="landing_jax batch size")
-    parser.add_argument("--nodes", type=int, default=81, help="mesh nodes per path")
+    parser.add_argument("--nodes", type=int, default=101, help="mesh nodes per path")
     parser.add_argument("--tol", type=float, default=1e-3, help="tolerance of both solvers")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs (the best is kept)")
     parser.add_argument("--scipy-count", type=int, default=87, help="problems scipy solves")

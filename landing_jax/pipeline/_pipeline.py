@@ -16,7 +16,7 @@ from jaxtyping import Array, Float
 from .._status import Status
 from ..bvp import CollocationSolver
 from ..bvp._mesh import hermite_evaluate
-from ..continuation import geometric_schedule, space_march, uniform_schedule
+from ..continuation import AdaptiveMarch, adaptive_march, geometric_schedule, space_march, uniform_schedule
 from ..models import Quadrotor
 from ..ocp import LandingArgs, PontryaginBVP
 from ..tf_predictor import AbstractTfPredictor, ConstantTfPredictor
@@ -36,7 +36,8 @@ class LandingPipeline(eqx.Module):
     - `model`: the quadrotor.
     - `tf_predictor`: predicts t_f from x0 (a candidate marching time and the free-time guess).
     - `march_times`: fixed candidate marching final times, besides the predictor's own value.
-    - `n_steps`, `schedule`: marching steps and "geometric" (from `march_start`) or "uniform".
+    - `n_steps`, `schedule`: marching steps and "geometric" (from `march_start`), "uniform"
+      (the paper's) or "adaptive" (per-path step control, at most 2 `n_steps` trials).
     - `n_nodes`: mesh nodes; `tol`: collocation tolerance of the final free-time solve;
       `march_tol`: looser tolerance of the intermediate marching steps (they are warm starts).
     - `bc_tol`: tolerance on the boundary, transversality and H(t_f) = 0 residuals.
@@ -101,8 +102,13 @@ class LandingPipeline(eqx.Module):
         march_solver = CollocationSolver(tol=self.march_tol)
         final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
 
-        march = space_march(march_solver, fixed, cand_x0, cand_tf, self._schedule(), self.n_nodes,
-                            active=cand_valid)
+        if self.schedule == "adaptive":
+            march = adaptive_march(march_solver, fixed, cand_x0, cand_tf, self.n_nodes,
+                                   AdaptiveMarch(start=self.march_start, max_trials=2 * self.n_steps),
+                                   active=cand_valid)
+        else:
+            march = space_march(march_solver, fixed, cand_x0, cand_tf, self._schedule(),
+                                self.n_nodes, active=cand_valid)
         guess = march.solution
         sol = final_solver.solve(free, guess.tau, guess.y, cand_tf[:, None],
                                  LandingArgs(cand_x0, cand_tf), active=march.reached)

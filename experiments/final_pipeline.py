@@ -1,0 +1,103 @@
+"""The shipped pipeline on N uniform samples of S0, every success verified independently.
+
+    python experiments/final_pipeline.py --n 1000 --seed 2024
+
+Writes results/final/paths.csv (one row per state: x0, success, status, t_f, cost, homotopy
+steps, verification numbers), results/final/tf_histogram.png (the paper's Fig. 4: t_f* over the
+solved paths) and results/final/summary.json; the last printed line is that JSON object.
+"""
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import landing_jax
+from landing_jax.models.quadrotor import STATE_NAMES, sample_initial_states
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=2024)
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--out", default="results/final")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
+    rows, fields, wall = [], None, 0.0
+    for start in range(0, args.n, args.batch):
+        chunk = x0[start : start + args.batch]
+        n = chunk.shape[0]
+        padded = np.concatenate([chunk, np.repeat(chunk[-1:], args.batch - n, 0)]) if n < args.batch else chunk
+        t0 = time.perf_counter()
+        sol = landing_jax.solve(padded)
+        jax.block_until_ready(sol.tf)
+        elapsed = time.perf_counter() - t0
+        if start > 0:  # the first chunk includes compilation
+            wall += elapsed
+        check = landing_jax.verify(sol)
+        reasons = sol.reasons
+        for i in range(n):
+            row = {name: float(chunk[i, k]) for k, name in enumerate(STATE_NAMES)}
+            row.update(
+                success=bool(sol.success[i]), status=reasons[i], tf=float(sol.tf[i]),
+                cost=float(sol.cost[i]), homotopy_steps=int(sol.homotopy_steps[i]),
+                candidate=int(sol.candidate[i]), defect=float(check.defect[i]),
+                landing_error=float(check.landing_error[i]), cost_rel_gap=float(check.cost_rel_gap[i]),
+                verified=bool(check.passed[i]),
+            )
+            rows.append(row)
+        print(f"{start + n}/{args.n}: {sum(r['success'] for r in rows)} solved", flush=True)
+    fields = list(rows[0])
+    with open(out / "paths.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+    success = np.array([r["success"] for r in rows])
+    verified = np.array([r["verified"] for r in rows])
+    tf = np.array([r["tf"] for r in rows])[success]
+    timed = args.n - min(args.batch, args.n)
+    summary = {
+        "n": args.n,
+        "seed": args.seed,
+        "success_rate": float(success.mean()),
+        "verified_rate_of_successes": float(verified[success].mean()) if success.any() else float("nan"),
+        "max_defect": float(np.nanmax([r["defect"] for r in rows])),
+        "max_landing_error": float(np.nanmax([r["landing_error"] for r in rows])),
+        "max_cost_rel_gap": float(np.nanmax([r["cost_rel_gap"] for r in rows])),
+        "s_per_path_after_compile": wall / timed if timed else float("nan"),
+        "tf_min": float(tf.min()), "tf_median": float(np.median(tf)), "tf_max": float(tf.max()),
+        "failures": {k: int(v) for k, v in zip(*np.unique([r["status"] for r in rows if not r["success"]],
+                                                           return_counts=True))},
+    }
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.hist(tf, bins=30)
+        ax.set_xlabel("optimal final time $t_f^*$ [s]")
+        ax.set_ylabel("paths")
+        ax.set_title(f"$t_f^*$ over {success.sum()} solved paths")
+        fig.tight_layout()
+        fig.savefig(out / "tf_histogram.png", dpi=120)
+    except ImportError:
+        print("matplotlib not installed: no plot")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

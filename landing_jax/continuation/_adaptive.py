@@ -1,0 +1,111 @@
+"""Adaptive space marching: each path's homotopy step grows when Newton converges fast and
+shrinks when it fails, with per-path masks in one `lax.while_loop`.
+
+The march is geometric in s (x_s = x_T + s (x0 - x_T)): from s, the next trial is
+min(1, s * ratio). A converged trial that took few Newton iterations multiplies the path's ratio
+by `grow` (capped at `max_ratio`); a failed one restores the last converged solution and takes
+the square root of the ratio (halving the step in log s). A path stops when it reaches s = 1,
+or fails when its ratio falls below `min_ratio` or it has used `max_trials` trials.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jaxtyping import Array, Float
+
+from ..bvp import CollocationSolver
+from ..ocp import LandingArgs, PontryaginBVP
+from ._marching import MarchResult, _where, straight_guess
+
+
+class AdaptiveMarch(eqx.Module):
+    """Step-size control of the adaptive march (see the module docstring)."""
+
+    start: float = 1e-3
+    initial_ratio: float = 1.3
+    grow: float = 1.5
+    max_ratio: float = 4.0
+    min_ratio: float = 1.01
+    fast_iterations: int = 4
+    max_trials: int = eqx.field(static=True, default=60)
+
+
+def adaptive_march(
+    solver: CollocationSolver,
+    bvp: PontryaginBVP,
+    x0: Float[Array, "B n"],
+    tf: Float[Array, " B"],
+    n_nodes: int,
+    control: AdaptiveMarch = AdaptiveMarch(),
+    active=None,
+) -> MarchResult:
+    """March the fixed-time problem from the terminal state to x0 with per-path adaptive steps.
+
+    Returns a `MarchResult` (`steps` counts trials, failed ones included; `failed_step` is the
+    trial at which a path gave up).
+    """
+    batch, n = x0.shape
+    dtype = x0.dtype
+    x_end = bvp.pmp.ocp.terminal_state().astype(dtype)
+    tau = jnp.tile(jnp.linspace(0.0, 1.0, n_nodes, dtype=dtype), (batch, 1))
+    p = jnp.zeros((batch, 0), dtype)
+    active = jnp.ones(batch, bool) if active is None else active
+
+    def args_at(s):
+        return LandingArgs(x_end + s[:, None] * (x0 - x_end), tf)
+
+    s_start = jnp.full(batch, control.start, dtype)
+    guess = straight_guess(args_at(s_start).x0, x_end, tau[0])
+    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, guess, p, args_at(s_start)))
+    blank = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    blank = eqx.tree_at(lambda s: (s.tau, s.y), blank, (tau, guess))
+    zeros = jnp.zeros(batch, jnp.int32)
+    state = dict(
+        sol=blank,
+        has_solution=jnp.zeros(batch, bool),  # a converged step exists (its lu is valid)
+        s=jnp.zeros(batch, dtype),  # last converged s (0: none yet)
+        ratio=jnp.full(batch, control.initial_ratio, dtype),
+        running=active,
+        reached=jnp.zeros(batch, bool),
+        failed_step=zeros - 1,
+        failed_status=zeros,
+        trials=zeros,
+        iterations=zeros,
+        jacobians=zeros,
+    )
+
+    def body(c):
+        s_try = jnp.where(c["has_solution"], jnp.minimum(1.0, c["s"] * c["ratio"]), s_start)
+        prev = c["sol"]
+        sol = solver.solve(bvp, prev.tau, prev.y, p, args_at(s_try), lu=prev.lu,
+                           lu_valid=c["has_solution"], active=c["running"])
+        run = c["running"]
+        ok = run & sol.success
+        fast = sol.iterations <= control.fast_iterations
+        grown = jnp.where(fast, jnp.minimum(c["ratio"] ** control.grow, control.max_ratio), c["ratio"])
+        # Step control in log s: ratio^grow after a fast success, sqrt(ratio) after a failure.
+        ratio = jnp.where(ok, grown, jnp.where(run, jnp.sqrt(c["ratio"]), c["ratio"]))
+        if_first = ~c["has_solution"] & run & ~sol.success
+        # A failed very first step shrinks the starting s instead.
+        trials = c["trials"] + run
+        reached = c["reached"] | (ok & (s_try >= 1.0))
+        gave_up = run & ~ok & ((ratio < control.min_ratio) | if_first | (trials >= control.max_trials))
+        gave_up = gave_up | (run & ok & ~reached & (trials >= control.max_trials))
+        return dict(
+            sol=_where(ok, sol, prev),
+            has_solution=c["has_solution"] | ok,
+            s=jnp.where(ok, s_try, c["s"]),
+            ratio=ratio,
+            running=run & ~reached & ~gave_up,
+            reached=reached,
+            failed_step=jnp.where(gave_up, trials - 1, c["failed_step"]),
+            failed_status=jnp.where(gave_up, sol.status, c["failed_status"]),
+            trials=trials,
+            iterations=c["iterations"] + jnp.where(run, sol.iterations, 0),
+            jacobians=c["jacobians"] + jnp.where(run, sol.jacobians, 0),
+        )
+
+    c = lax.while_loop(lambda c: jnp.any(c["running"]), body, state)
+    return MarchResult(c["sol"], c["reached"], c["failed_step"], c["failed_status"], c["trials"],
+                       c["iterations"], c["jacobians"])
