@@ -103,7 +103,13 @@ def run_chunked(fn, x0: np.ndarray, tf: np.ndarray, batch: int):
     return joined, times
 
 
+def median(a: np.ndarray) -> float:
+    return float(np.median(a)) if a.size else float("nan")
+
+
 def status_counts(status: np.ndarray) -> dict[str, int]:
+    if status.size == 0:
+        return {}
     names, counts = np.unique([Status(int(s)).name for s in status], return_counts=True)
     return {str(n): int(c) for n, c in zip(names, counts)}
 
@@ -118,8 +124,9 @@ def write_csv(path: Path, rows: list[dict]):
 
 def sol_fields(sol) -> dict:
     """The per-path numbers kept from a BVPSolution (a pytree of arrays, for run_chunked)."""
-    return dict(status=sol.status, tf=sol.p[:, 0] if sol.p.shape[1] else jnp.full(sol.status.shape, jnp.nan),
-                iterations=sol.iterations, jacobians=sol.jacobians, error=sol.error)
+    tf = sol.p[:, 0] if sol.p.shape[1] else jnp.full(sol.status.shape, jnp.nan)
+    return dict(status=sol.status, tf=tf, iterations=sol.iterations, jacobians=sol.jacobians,
+                error=sol.error)
 
 
 def path_rows(x0, tf_guess, fields: dict, prefix: str = "") -> list[dict]:
@@ -163,7 +170,8 @@ def table1(args) -> dict:
     solver, model = CollocationSolver(tol=args.tol), Quadrotor()
 
     def fn(x, tf, active):
-        sol = algorithm_1(solver, model, x, tf, args.nodes, args.condition, args.guess, active=active)
+        sol = algorithm_1(solver, model, x, tf, args.nodes, args.condition, args.guess,
+                          active=active)
         return sol_fields(sol)
 
     t0 = time.perf_counter()
@@ -179,7 +187,7 @@ def table1(args) -> dict:
         counts.append(status_counts(out["status"][sl]))
         rows.append({"tf_guess": guess, "success_rate": rate, "successes": int(ok[sl].sum()),
                      "n": args.n, "paper_success_rate": paper.get(guess, float("nan")),
-                     "median_tf_of_successes": float(np.median(out["tf"][sl][ok[sl]])) if ok[sl].any() else float("nan"),
+                     "median_tf_of_successes": median(out["tf"][sl][ok[sl]]),
                      "status_counts": json.dumps(counts[-1])})
     out_dir = Path(args.out)
     write_csv(out_dir / "table1.csv", rows)
@@ -188,7 +196,8 @@ def table1(args) -> dict:
     plt = figure()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     pos = np.arange(len(guesses))
-    ax.bar(pos - 0.2, 100 * np.array(rates), 0.4, label=f"landing_jax ({args.condition}, {args.guess} guess)")
+    label = f"landing_jax ({args.condition}, {args.guess} guess)"
+    ax.bar(pos - 0.2, 100 * np.array(rates), 0.4, label=label)
     ax.bar(pos + 0.2, [100 * paper.get(g, np.nan) for g in guesses], 0.4, label="paper (bvp4c)")
     ax.set_xticks(pos, [f"{g:g}" for g in guesses])
     ax.set_xlabel("initial guess of $t_f$")
@@ -236,12 +245,12 @@ def fig2(args) -> dict:
         sl = slice(g * args.n, (g + 1) * args.n)
         fixed_rates.append(float(fixed_ok[sl].mean()))
         free_rates.append(float(free_ok[sl].mean()))
-        counts.append(status_counts(out["free_status"][sl][fixed_ok[sl]]) if fixed_ok[sl].any() else {})
+        counts.append(status_counts(out["free_status"][sl][fixed_ok[sl]]))
+        fixed_fail = status_counts(out["fixed_status"][sl][~fixed_ok[sl]])
         rows.append({"tf_guess": guess, "fixed_success_rate": fixed_rates[-1],
                      "free_success_rate": free_rates[-1],
                      "fixed_only_rate": fixed_rates[-1] - free_rates[-1], "n": args.n,
-                     "fixed_failures": json.dumps(status_counts(out["fixed_status"][sl][~fixed_ok[sl]])
-                                                  if (~fixed_ok[sl]).any() else {}),
+                     "fixed_failures": json.dumps(fixed_fail),
                      "free_failures_after_fixed_success": json.dumps(
                          {k: v for k, v in counts[-1].items() if k != "SUCCESS"})})
     out_dir = Path(args.out)
@@ -251,7 +260,8 @@ def fig2(args) -> dict:
     plt = figure()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     pos = np.arange(len(guesses))
-    free_pct, fixonly_pct = 100 * np.array(free_rates), 100 * (np.array(fixed_rates) - np.array(free_rates))
+    free_pct = 100 * np.array(free_rates)
+    fixonly_pct = 100 * np.array(fixed_rates) - free_pct
     ax.bar(pos, free_pct, 0.6, color="tab:blue", label="free")
     ax.bar(pos, fixonly_pct, 0.6, bottom=free_pct, color="lightsteelblue", label="fix/free")
     ax.set_xticks(pos, [f"{g:g}" for g in guesses])
@@ -304,12 +314,13 @@ def fig3(args) -> dict:
         wall = time.perf_counter() - t0
         reached = out["reached"]
         ok = out["free_status"] == Status.SUCCESS
-        march_fail = status_counts(out["failed_status"][~reached]) if (~reached).any() else {}
-        free_fail = (status_counts(out["free_status"][reached & ~ok]) if (reached & ~ok).any() else {})
+        march_fail = status_counts(out["failed_status"][~reached])
+        free_fail = status_counts(out["free_status"][reached & ~ok])
+        jacobians = out["march_jacobians"] + out["free_jacobians"]
         r = dict(K=k, success_rate=float(ok.mean()), march_reached_rate=float(reached.mean()),
                  s_per_path=wall / args.n, first_call_s=first, n=args.n,
-                 mean_jacobians_per_path=float((out["march_jacobians"] + out["free_jacobians"]).mean()),
-                 median_failed_step=float(np.median(out["failed_step"][~reached])) if (~reached).any() else float("nan"),
+                 mean_jacobians_per_path=float(jacobians.mean()),
+                 median_failed_step=median(out["failed_step"][~reached]),
                  march_failures=march_fail, free_failures_after_march=free_fail)
         results.append(r)
         rows.append({key: json.dumps(v) if isinstance(v, dict) else v for key, v in r.items()})
@@ -343,17 +354,19 @@ def fig3(args) -> dict:
     fig.tight_layout()
     fig.savefig(out_dir / f"{name}.png", dpi=120)
 
-    print(f"Fig. 3: Alg. 3 ({args.schedule} steps{'' if args.schedule == 'uniform' else f' from {args.march_start:g}'}), "
-          f"t_f guess {args.tf:g}, n = {args.n}, seed {args.seed}, {args.nodes} nodes, tol {args.tol}, "
+    start = "" if args.schedule == "uniform" else f" from {args.march_start:g}"
+    print(f"Fig. 3: Alg. 3 ({args.schedule} steps{start}), t_f guess {args.tf:g}, n = {args.n}, "
+          f"seed {args.seed}, {args.nodes} nodes, tol {args.tol}, "
           f"{args.condition}, batch {min(args.batch, args.n)}, {jax.devices()[0].platform}")
     print("   K | success | march reached | s/path | first call s | march failures | free failures")
     for r in results:
         mf = ", ".join(f"{k} {v}" for k, v in r["march_failures"].items())
         ff = ", ".join(f"{k} {v}" for k, v in r["free_failures_after_march"].items())
-        print(f"{r['K']:4d} | {fmt_rate(r['success_rate'])}  | {fmt_rate(r['march_reached_rate'])}        "
+        print(f"{r['K']:4d} | {fmt_rate(r['success_rate'])}  | "
+              f"{fmt_rate(r['march_reached_rate'])}        "
               f"| {r['s_per_path']:6.3f} | {r['first_call_s']:12.1f} | {mf or '-'} | {ff or '-'}")
-    print("(the paper gives Fig. 3 as an image only; its text: 99% and about 17 s per path with the "
-          "NN t_f predictor and K = 60)")
+    print("(the paper gives Fig. 3 as an image only; its text: 99% and about 17 s per path "
+          "with the NN t_f predictor and K = 60)")
     return dict(experiment="fig3", **common(args), schedule=args.schedule,
                 march_start=args.march_start if args.schedule == "geometric" else None,
                 tf_guess=args.tf, ks=ks, results=results)
@@ -382,7 +395,8 @@ def main(argv=None) -> int:
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", default="results/paper", help="results folder")
         p.add_argument("--nodes", type=int, default=81, help="mesh nodes (default 81)")
-        p.add_argument("--tol", type=float, default=1e-3, help="collocation tolerance (default 1e-3)")
+        p.add_argument("--tol", type=float, default=1e-3,
+                       help="collocation tolerance (default 1e-3)")
         p.add_argument("--batch", type=int, default=256, help="most paths per compiled batch")
         p.add_argument("--condition", default="scaled_hamiltonian",
                        choices=["scaled_hamiltonian", "hamiltonian"],

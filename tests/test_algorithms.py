@@ -4,7 +4,8 @@ Alg. 1 in the H(1) = 0 form fails at the singular starting point (the origin wit
 is an equilibrium of the canonical system); Alg. 2 on the analytic problem finds the exact t_f*,
 reports a converged negative t_f as a failure and keeps a broken path from its batch-mates;
 Alg. 3 with a few geometric steps solves low-altitude reference states and finds their t_f.
-Four compiled programs in all (about 3 minutes on 2 CPU cores, most of it compiling)."""
+Three compiled programs by default (about 3 minutes on 2 CPU cores, nearly all of it
+compiling); `-m slow` adds Alg. 1 on the quadrotor."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -23,11 +24,17 @@ def _names(status):
     return [Status(int(s)).name for s in np.asarray(status)]
 
 
-def test_algorithm_1_with_h_equals_zero_is_singular_at_the_first_jacobian(reference):
-    """From the trivial path the Newton matrix has a zero row for H(1) = 0: every quadrotor
-    state fails with SINGULAR_JACOBIAN after one factorisation and no Newton step."""
-    x0 = jnp.asarray(reference["x0"][[0, 1]])
-    sol = algorithm_1(CollocationSolver(tol=1e-3), Quadrotor(), x0, jnp.array([8.0, 20.0]), N_NODES,
+@pytest.mark.parametrize("problem", ["lq", pytest.param("quadrotor", marks=pytest.mark.slow)])
+def test_algorithm_1_with_h_equals_zero_is_singular_at_the_first_jacobian(problem, request):
+    """From the trivial path (ending at the origin with zero costate, an equilibrium of the
+    canonical system) the Newton matrix has a zero row for H(1) = 0: every path fails with
+    SINGULAR_JACOBIAN after one factorisation and no Newton step. The same mechanism on the
+    analytic problem (fast) and on the quadrotor (`-m slow`: about 70 s of compiling)."""
+    if problem == "lq":
+        model, x0 = lq_problem(), jnp.array([[1.0, 2.0], [-3.0, 0.5]])
+    else:
+        model, x0 = Quadrotor(), jnp.asarray(request.getfixturevalue("reference")["x0"][[0, 1]])
+    sol = algorithm_1(CollocationSolver(tol=1e-3), model, x0, jnp.array([8.0, 20.0]), N_NODES,
                       "hamiltonian")
     assert _names(sol.status) == ["SINGULAR_JACOBIAN"] * 2
     assert not np.asarray(sol.success).any()
@@ -44,8 +51,8 @@ def test_algorithm_2_on_the_analytic_problem_is_strict_and_masks_failed_warm_sta
     exact = np.array([model.exact_free_final_time(x) for x in x0])
     guess = exact * np.array([0.5, 2.0, -1.0, 1.0])
     x0[3, 1] = np.nan
-    fixed, free = algorithm_2(CollocationSolver(tol=1e-5), model, jnp.asarray(x0), jnp.asarray(guess),
-                              N_NODES)
+    solver = CollocationSolver(tol=1e-5)
+    fixed, free = algorithm_2(solver, model, jnp.asarray(x0), jnp.asarray(guess), N_NODES)
     assert _names(fixed.status)[:3] == ["SUCCESS"] * 3
     assert _names(fixed.status)[3] == "NONFINITE"
     names = _names(free.status)

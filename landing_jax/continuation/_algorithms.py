@@ -35,7 +35,13 @@ from jaxtyping import Array, Bool, Float
 from .._status import Status
 from ..bvp import BVPSolution, CollocationSolver
 from ..ocp import AbstractOptimalControlProblem, LandingArgs, PontryaginBVP
-from ._marching import MarchResult, geometric_schedule, space_march, straight_guess, uniform_schedule
+from ._marching import (
+    MarchResult,
+    geometric_schedule,
+    space_march,
+    straight_guess,
+    uniform_schedule,
+)
 
 Guess = Literal["straight", "zero"]
 

@@ -39,7 +39,10 @@ class LandingPipeline(eqx.Module):
     - `n_steps`, `schedule`: marching steps and "geometric" (from `march_start`), "uniform"
       (the paper's) or "adaptive" (per-path step control, at most 2 `n_steps` trials).
     - `n_nodes`: mesh nodes; `tol`: collocation tolerance of the final free-time solve;
-      `march_tol`: looser tolerance of the intermediate marching steps (they are warm starts).
+      `march_tol`: looser tolerance of the intermediate marching steps (they are warm starts);
+      `march_max_iterations`, `march_max_jacobians`: Newton budget per marching step (a batch
+      step lasts as long as its slowest path, so small budgets bound the cost of hard paths;
+      the adaptive march retries a failed step with a smaller one).
     - `bc_tol`: tolerance on the boundary, transversality and H(t_f) = 0 residuals.
     - `refine_fraction`: size of the sub-batch re-solved on a twice finer mesh when the error
       estimate of the final solve is above tol (as a fraction of the candidate batch).
@@ -56,6 +59,8 @@ class LandingPipeline(eqx.Module):
     n_nodes: int = eqx.field(static=True, default=81)
     tol: float = eqx.field(static=True, default=1e-3)
     march_tol: float = eqx.field(static=True, default=1e-2)
+    march_max_iterations: int = eqx.field(static=True, default=20)
+    march_max_jacobians: int = eqx.field(static=True, default=8)
     bc_tol: float = eqx.field(static=True, default=1e-6)
     n_times: int = eqx.field(static=True, default=100)
     refine_fraction: float = eqx.field(static=True, default=0.125)
@@ -99,7 +104,8 @@ class LandingPipeline(eqx.Module):
 
         fixed = PontryaginBVP(self.model, free_time=False)
         free = PontryaginBVP(self.model, free_time=True, free_time_condition="scaled_hamiltonian")
-        march_solver = CollocationSolver(tol=self.march_tol)
+        march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
+                                         max_jacobians=self.march_max_jacobians)
         final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
 
         if self.schedule == "adaptive":
