@@ -30,11 +30,17 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--scipy-count", type=int, default=8)
     parser.add_argument("--n-steps", type=int, default=30)
+    parser.add_argument("--schedule", default=None, help="geometric|uniform|adaptive (default: shipped)")
+    parser.add_argument("--march-max-iterations", type=int, default=None)
+    parser.add_argument("--march-max-jacobians", type=int, default=None)
     parser.add_argument("--out", default="results/bench_pipeline.json")
     args = parser.parse_args(argv)
 
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.batch))
     options = dict(n_steps=args.n_steps)
+    for key in ("schedule", "march_max_iterations", "march_max_jacobians"):
+        if getattr(args, key) is not None:
+            options[key] = getattr(args, key)
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, **options).tf)
     compile_s = time.perf_counter() - t0
@@ -54,7 +60,7 @@ def main(argv=None):
     both = np.asarray(scipy_ok) & success[: args.scipy_count]
     out = {
         "batch": args.batch,
-        "n_steps": args.n_steps,
+        "options": options,
         "s_per_path": ours_s,
         "success_rate": float(success.mean()),
         "scipy_s_per_path": scipy_s,

@@ -2,8 +2,13 @@
 
 For each x0 the pipeline builds C candidate homotopies (one per candidate marching final
 time: by default the paper's t_f = 24 and the t_f predictor's value at x0), runs them all as one
-batch of B * C paths (geometric space marching of the fixed-time problem, then the free-time
-solve), checks every candidate strictly, and keeps the cheapest verified extremal per x0.
+batch of B * C paths (space marching of the fixed-time problem, then the free-time solve),
+checks every candidate strictly, and keeps the cheapest verified extremal per x0.
+
+The default march is the adaptive one (per-path steps, small Newton budgets per step; a
+failed step is retried smaller): on 64 states it solved 64/64 against 47/64 for the geometric
+schedule with the same budgets and about 245/256 with large budgets at K = 30
+(experiments/compare_marching.py, experiments/bench_pipeline.py; README.md).
 Several extremals per state are common (findings.md), so comparing candidates is part of
 solving, not an extra.
 """
@@ -54,13 +59,13 @@ class LandingPipeline(eqx.Module):
     march_times: tuple[float, ...] = eqx.field(static=True, default=(24.0,))
     use_predictor_candidate: bool = eqx.field(static=True, default=True)
     n_steps: int = eqx.field(static=True, default=30)
-    schedule: str = eqx.field(static=True, default="geometric")
+    schedule: str = eqx.field(static=True, default="adaptive")
     march_start: float = eqx.field(static=True, default=1e-3)
     n_nodes: int = eqx.field(static=True, default=81)
     tol: float = eqx.field(static=True, default=1e-3)
     march_tol: float = eqx.field(static=True, default=1e-2)
-    march_max_iterations: int = eqx.field(static=True, default=20)
-    march_max_jacobians: int = eqx.field(static=True, default=8)
+    march_max_iterations: int = eqx.field(static=True, default=8)
+    march_max_jacobians: int = eqx.field(static=True, default=3)
     bc_tol: float = eqx.field(static=True, default=1e-6)
     n_times: int = eqx.field(static=True, default=100)
     refine_fraction: float = eqx.field(static=True, default=0.125)
