@@ -19,21 +19,12 @@ from jax import lax
 from jaxtyping import Array, Bool, Float, PyTree
 
 from .._status import Status
+from .._tree import where_batch as _where
 from . import _collocation as colloc
 from . import _mesh as mesh
 from . import _staircase as staircase
 from ._problem import AbstractTwoPointBVP
 from ._solution import BVPSolution
-
-
-def _where(mask, a, b):
-    """Per-path select over pytrees whose leaves have a leading batch axis."""
-
-    def pick(x, y):
-        m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
-        return jnp.where(m, x, y)
-
-    return jax.tree_util.tree_map(pick, a, b)
 
 
 def _sum_squares(z):

@@ -9,14 +9,14 @@ or fails when its ratio falls below `min_ratio` or it has used `max_trials` tria
 """
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Float
 
 from ..bvp import CollocationSolver
 from ..ocp import LandingArgs, PontryaginBVP
-from ._marching import MarchResult, _where, straight_guess
+from .._tree import where_batch as _where
+from ._marching import MarchResult, initial_carry, straight_guess
 
 
 class AdaptiveMarch(eqx.Module):
@@ -57,9 +57,7 @@ def adaptive_march(
 
     s_start = jnp.full(batch, control.start, dtype)
     guess = straight_guess(args_at(s_start).x0, x_end, tau[0])
-    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, guess, p, args_at(s_start)))
-    blank = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-    blank = eqx.tree_at(lambda s: (s.tau, s.y), blank, (tau, guess))
+    blank = initial_carry(solver, bvp, tau, guess, p, args_at(s_start))
     zeros = jnp.zeros(batch, jnp.int32)
     state = dict(
         sol=blank,

@@ -59,7 +59,7 @@ def _trivial_guess(model, x0, n_nodes: int, guess: Guess):
     return jnp.tile(tau, (batch, 1)), y
 
 
-def _strict(sol: BVPSolution) -> BVPSolution:
+def require_positive_final_time(sol: BVPSolution) -> BVPSolution:
     """Mark converged free-time solutions with t_f <= 0 (or non-finite) as NEGATIVE_FINAL_TIME."""
     tf = sol.p[:, 0]
     status = jnp.where(sol.success & ~(tf > 0), Status.NEGATIVE_FINAL_TIME, sol.status)
@@ -77,7 +77,7 @@ def _free_solve(solver, model, condition, tau, y, x0, tf_guess, active) -> BVPSo
     free = PontryaginBVP(model, free_time=True, free_time_condition=condition)
     args = LandingArgs(x0, tf_guess)
     sol = solver.solve(free, tau, y, tf_guess[:, None], args, active=active)
-    return _strict(sol)
+    return require_positive_final_time(sol)
 
 
 @eqx.filter_jit

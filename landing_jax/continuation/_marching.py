@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
+from .._tree import where_batch as _where
 from ..bvp import BVPSolution, CollocationSolver
 from ..ocp import LandingArgs, PontryaginBVP
 
@@ -35,6 +36,14 @@ def straight_guess(x_start: Float[Array, "B n"], x_end: Float[Array, " n"], tau:
     """Return y (B, N, 2n): x linear from x_start to x_end, zero costate (the paper's guess)."""
     x = x_start[:, None, :] * (1.0 - tau[None, :, None]) + x_end[None, None, :] * tau[None, :, None]
     return jnp.concatenate([x, jnp.zeros_like(x)], axis=-1)
+
+
+def initial_carry(solver, bvp, tau, y, p, args) -> BVPSolution:
+    """Return a `BVPSolution` holding the guess (tau, y) and zeros elsewhere (no valid `lu`):
+    the carry of a homotopy loop before its first step."""
+    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, y, p, args))
+    blank = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    return eqx.tree_at(lambda s: (s.tau, s.y), blank, (tau, y))
 
 
 class MarchResult(eqx.Module):
@@ -76,9 +85,7 @@ def space_march(
     # Step 0 starts from the straight-line guess with no chord matrix; the same scan body
     # serves every step, so the solver is traced once.
     guess = straight_guess(args_at(schedule[0]).x0, x_end, tau[0])
-    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, guess, p, args_at(schedule[0])))
-    blank = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-    blank = eqx.tree_at(lambda s: (s.tau, s.y), blank, (tau, guess))
+    blank = initial_carry(solver, bvp, tau, guess, p, args_at(schedule[0]))
 
     def step(carry, k_and_s):
         k, s = k_and_s
@@ -108,9 +115,3 @@ def space_march(
     )
     return MarchResult(last, reached, failed_step, failed_status, steps, iterations, jacobians)
 
-
-def _where(mask, a, b):
-    def pick(x, y):
-        return jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y)
-
-    return jax.tree_util.tree_map(pick, a, b)

@@ -21,6 +21,7 @@ from jaxtyping import Array, Float
 from .._status import Status
 from ..bvp import CollocationSolver
 from ..bvp._mesh import hermite_evaluate
+from ..continuation._algorithms import require_positive_final_time
 from ..continuation import AdaptiveMarch, adaptive_march, geometric_schedule, space_march, uniform_schedule
 from ..models import Quadrotor
 from ..ocp import LandingArgs, PontryaginBVP
@@ -192,8 +193,7 @@ class LandingPipeline(eqx.Module):
         ctg = jax.vmap(self._cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(
             bvp, sol.tau, sol.y, sol.f, tf, s
         )
-        status = sol.status
-        status = jnp.where(sol.success & ~(tf > 0), Status.NEGATIVE_FINAL_TIME, status)
+        status = require_positive_final_time(sol).status
         finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(ys), axis=(1, 2))
         status = jnp.where((status == Status.SUCCESS) & ~finite, Status.NONFINITE, status)
         return dict(status=status.astype(jnp.int32), tf=tf, cost=cost, ys=ys, ctg=ctg,
