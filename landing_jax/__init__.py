@@ -8,7 +8,7 @@ jax.config.update("jax_enable_x64", True)
 
 from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor, validation  # noqa: E402
 from ._status import Status, status_messages  # noqa: E402
-from .pipeline import LandingPipeline, LandingSolution, solve  # noqa: E402
+from .pipeline import LandingPipeline, LandingSolution, solve, solve_sharded  # noqa: E402
 from .validation import Verification, verify  # noqa: E402
 
 __all__ = [
@@ -22,6 +22,7 @@ __all__ = [
     "ocp",
     "pipeline",
     "solve",
+    "solve_sharded",
     "status_messages",
     "tf_predictor",
     "validation",

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 SOLUTION_KEYS = ("x0", "success", "status", "tf", "cost", "t", "x", "lam", "u", "thrust",
-                 "cost_to_go", "error", "iterations", "homotopy_steps", "candidate")
+                 "cost_to_go", "in_initial_set", "error", "iterations", "homotopy_steps", "candidate")
 
 
 class UsageError(Exception):
@@ -86,6 +86,9 @@ def _cmd_solve(args) -> int:
               f"max segment defect {np.nanmax(out['verify_defect'][ok]):.1e}, max landing error "
               f"{np.nanmax(out['verify_landing_error'][ok]):.1e}, max cost gap "
               f"{np.nanmax(out['verify_cost_rel_gap'][ok]):.1e}")
+    outside = int((~out["in_initial_set"]).sum())
+    if outside:
+        print(f"{outside} initial states lie outside the paper's S0 (flagged in_initial_set=False)")
     for i in np.flatnonzero(~out["success"])[:10]:
         print(f"  row {i}: {out['reason'][i]}")
     return 0

@@ -78,6 +78,7 @@ def fake_fields(x0, n_times=M, nan_failed=True):
         u=u,
         thrust=u / 4.0,
         cost_to_go=cost_to_go,
+        in_initial_set=np.ones(b, dtype=bool),
         error=np.full(b, 1e-8),
         iterations=np.full(b, 7),
         homotopy_steps=np.full(b, 3),

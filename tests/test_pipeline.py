@@ -4,7 +4,12 @@ One batch mixes two reference states with a NaN row and a singular-attitude row:
 fail alone with their reason, the good rows are solved, strictly checked, and at least as cheap
 as the independent references. The CLI test reuses the same compiled program (same options)."""
 
+import os
+import subprocess
+import sys
+
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -42,6 +47,11 @@ def test_bad_rows_fail_alone_with_a_readable_reason(solution):
     # A failed path is never returned as a solution.
     assert np.all(np.isnan(np.asarray(solution.x)[2:]))
     assert np.all(np.isnan(np.asarray(solution.tf)[2:]))
+
+
+def test_states_outside_the_initial_set_are_flagged(solution):
+    # Rows 0 and 1 are reference states from S0; row 3 has |theta| = 1.55 > pi/4, row 2 is NaN.
+    assert np.asarray(solution.in_initial_set).tolist() == [True, True, False, False]
 
 
 def test_good_rows_are_solved_and_no_costlier_than_the_references(solution, reference):
@@ -126,3 +136,38 @@ def test_independent_verification_passes_the_solutions_and_catches_a_perturbed_o
     bad = landing_jax.verify(eqx.tree_at(lambda s: s.lam, solution, jnp.asarray(kicked)))
     assert not np.asarray(bad.passed)[ok].any()
     assert np.all(np.asarray(bad.costate_defect)[ok] > 1e-4)
+
+
+def test_jax_grad_of_the_total_cost_gives_the_initial_costates(batch, solution):
+    # As a user would write it: implicit differentiation at the converged extremals, so the
+    # gradient of each path's optimal cost is its lambda(0) (PMP); bad rows get zero gradient.
+    total = lambda x0: jnp.nansum(landing_jax.solve(x0, **OPTIONS).cost)
+    grad = np.asarray(jax.grad(total)(jnp.asarray(batch)))
+    ok = np.asarray(solution.success)
+    lam0 = np.asarray(solution.lam)[ok, 0]
+    np.testing.assert_allclose(grad[ok], lam0, atol=1e-3 * np.abs(lam0).max())
+    assert np.all(grad[~ok] == 0.0)
+
+
+SHARDED_SCRIPT = """
+import sys, numpy as np, jax
+import landing_jax
+assert len(jax.devices()) == 2, jax.devices()
+sol = landing_jax.solve_sharded(np.load(sys.argv[1]), **eval(sys.argv[3]))
+np.savez(sys.argv[2], **{k: np.asarray(getattr(sol, k)) for k in ("success", "status", "tf", "cost", "x", "lam")})
+"""
+
+
+def test_batch_sharded_over_two_devices_equals_the_single_device_solve(batch, solution, tmp_path):
+    # Two host CPU devices stand in for GPUs; XLA_FLAGS must be set before JAX starts, hence
+    # a fresh process. Each device solves its half of the batch.
+    np.save(tmp_path / "x0.npy", batch)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    subprocess.run([sys.executable, "-c", SHARDED_SCRIPT, str(tmp_path / "x0.npy"),
+                    str(tmp_path / "out.npz"), repr(OPTIONS)], env=env, check=True, timeout=1200)
+    sharded = np.load(tmp_path / "out.npz")
+    np.testing.assert_array_equal(sharded["success"], np.asarray(solution.success))
+    np.testing.assert_array_equal(sharded["status"], np.asarray(solution.status))
+    for key in ("tf", "cost", "x", "lam"):
+        np.testing.assert_allclose(sharded[key], np.asarray(getattr(solution, key)), rtol=1e-9,
+                                   atol=1e-9, equal_nan=True)

@@ -1,6 +1,7 @@
 """A batched, jit-compiled collocation solver for two-point boundary value problems."""
 
 from ._collocation import JacobianBlocks, Residual, jacobian, residual
+from ._implicit import implicit_solution
 from ._mesh import equidistribute, hermite_evaluate, rms_residuals
 from ._newton import CollocationSolver
 from ._problem import AbstractTwoPointBVP
@@ -17,6 +18,7 @@ __all__ = [
     "equidistribute",
     "factor",
     "hermite_evaluate",
+    "implicit_solution",
     "jacobian",
     "residual",
     "rms_residuals",

@@ -19,11 +19,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._status import Status
-from ..bvp import CollocationSolver
+from .._tree import where_batch
+from ..bvp import CollocationSolver, implicit_solution
 from ..bvp._mesh import hermite_evaluate
 from ..continuation._algorithms import require_positive_final_time
 from ..continuation import AdaptiveMarch, adaptive_march, geometric_schedule, space_march, uniform_schedule
 from ..models import Quadrotor
+from ..models.quadrotor import in_initial_set
 from ..ocp import LandingArgs, PontryaginBVP
 from ..tf_predictor import AbstractTfPredictor, ConstantTfPredictor
 from ._solution import LandingSolution
@@ -97,8 +99,13 @@ class LandingPipeline(eqx.Module):
         valid = in_status == Status.SUCCESS
         # Bad rows are replaced by a harmless state so that nothing non-finite enters the batch;
         # they are reported failed with their input status.
-        safe_x0 = jnp.where(valid[:, None], x0, jnp.zeros(12, dtype).at[2].set(10.0))
-        tf_pred = jnp.clip(self.tf_predictor(safe_x0).astype(dtype), 1.0, 60.0)
+        safe_x0_d = jnp.where(valid[:, None], x0, jnp.zeros(12, dtype).at[2].set(10.0))
+        # The solve itself is not differentiated (no gradients through Newton iterations or
+        # homotopies): derivatives come from the implicit function theorem at the converged
+        # solutions (`_differentiable`), with respect to x0 and the model's array fields.
+        this = _no_gradient(self)
+        safe_x0 = jax.lax.stop_gradient(safe_x0_d)
+        tf_pred = jnp.clip(this.tf_predictor(safe_x0).astype(dtype), 1.0, 60.0)
 
         times = [jnp.full(batch, t, dtype) for t in self.march_times]
         if self.use_predictor_candidate:
@@ -108,8 +115,10 @@ class LandingPipeline(eqx.Module):
         cand_x0 = jnp.tile(safe_x0, (n_cand, 1))
         cand_valid = jnp.tile(valid, n_cand)
 
-        fixed = PontryaginBVP(self.model, free_time=False)
-        free = PontryaginBVP(self.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        fixed = PontryaginBVP(this.model, free_time=False)
+        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        free_d = PontryaginBVP(self.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        cand_x0_d = jnp.tile(safe_x0_d, (n_cand, 1))
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians)
         final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
@@ -124,28 +133,38 @@ class LandingPipeline(eqx.Module):
         guess = march.solution
         sol = final_solver.solve(free, guess.tau, guess.y, cand_tf[:, None],
                                  LandingArgs(cand_x0, cand_tf), active=march.reached)
-        s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
-        out = self._summarise(free, sol, s)
-        out["status"] = jnp.where(march.reached, out["status"], Status.CONTINUATION_FAILED)
+        sol = require_positive_final_time(sol)
+        status = jnp.where(march.reached, sol.status, Status.CONTINUATION_FAILED)
 
         # Paths whose only fault is the error estimate get a second solve on a mesh of 2N - 1
         # nodes (each interval halved), in a compacted sub-batch: static shapes, small cost.
-        needs = out["status"] == Status.TOLERANCE_NOT_MET
+        needs = status == Status.TOLERANCE_NOT_MET
         sub_batch = max(1, int(round(self.refine_fraction * needs.shape[0])))
         idx = jnp.argsort(~needs, stable=True)[:sub_batch]
-        active = needs[idx]
         fine_tau = jax.vmap(_halve_intervals)(sol.tau[idx])
         fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(
             sol.tau[idx], sol.y[idx], sol.f[idx], fine_tau
         )
         sub_args = LandingArgs(cand_x0[idx], cand_tf[idx])
-        fine = final_solver.solve(free, fine_tau, fine_y, sol.p[idx], sub_args, active=active)
-        fine_out = self._summarise(free, fine, s)
-        fine_out["iterations"] = fine_out["iterations"] + out["iterations"][idx]
-        better = active & (fine_out["status"] == Status.SUCCESS)
-        for key, value in fine_out.items():
-            m = better.reshape(better.shape + (1,) * (value.ndim - 1))
-            out[key] = out[key].at[idx].set(jnp.where(m, value, out[key][idx]))
+        fine = final_solver.solve(free, fine_tau, fine_y, sol.p[idx], sub_args, active=needs[idx])
+        fine = require_positive_final_time(fine)
+        better = needs[idx] & fine.success
+
+        # Every candidate on one (2N - 1)-node mesh: a coarse solution is padded at tau = 0 with
+        # zero-length intervals (on which it is still an exact collocation solution), so that
+        # the derivatives and the summaries below run once, over one batch.
+        tau, y, f = jax.vmap(_pad_start, in_axes=(0, 0, 0, None))(sol.tau, sol.y, sol.f, fine_tau.shape[1])
+        rows = lambda coarse, refined: coarse.at[idx].set(where_batch(better, refined, coarse[idx]))
+        tau, y, f = rows(tau, fine.tau), rows(y, fine.y), rows(f, fine.f)
+        p = rows(sol.p, fine.p)
+        status = rows(status, fine.status)
+        error = rows(sol.error, fine.error)
+        iterations = sol.iterations.at[idx].add(jnp.where(better, fine.iterations, 0))
+
+        s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
+        y, p, f = _differentiable(free_d, tau, y, p, LandingArgs(cand_x0_d, cand_tf),
+                                  status == Status.SUCCESS)
+        out = self._summarise(free_d, tau, y, p, f, status, s)
 
         status = jnp.where(cand_valid, out["status"], jnp.tile(in_status, n_cand))
         ok = status == Status.SUCCESS
@@ -160,7 +179,7 @@ class LandingPipeline(eqx.Module):
         take = lambda a: a[pick]
         ys = take(out["ys"])
         xs, lams = ys[..., :12], ys[..., 12:]
-        us = jax.vmap(jax.vmap(free.pmp.optimal_control))(xs, lams)
+        us = jax.vmap(jax.vmap(free_d.pmp.optimal_control))(xs, lams)
         tf_out = take(out["tf"])
 
         def masked(a):
@@ -179,25 +198,22 @@ class LandingPipeline(eqx.Module):
             u=masked(us),
             thrust=masked(self.model.rotor_thrusts(us)),
             cost_to_go=masked(take(out["ctg"])),
-            error=take(out["error"]),
-            iterations=take(out["iterations"]) + march.iterations[pick],
+            in_initial_set=in_initial_set(jax.lax.stop_gradient(x0)),
+            error=error[pick],
+            iterations=iterations[pick] + march.iterations[pick],
             homotopy_steps=march.steps[pick],
             candidate=jnp.where(success, best, -1).astype(jnp.int32),
         )
 
-    def _summarise(self, bvp, sol, s):
-        """Per-path status (strict), t_f, cost, samples of y and V at scaled times s."""
-        tf = sol.p[:, 0]
-        cost = jax.vmap(self._cost, in_axes=(None, 0, 0, 0, 0))(bvp, sol.tau, sol.y, sol.f, tf)
-        ys = jax.vmap(lambda t, y, f: hermite_evaluate(t, y, f, s)[0])(sol.tau, sol.y, sol.f)
-        ctg = jax.vmap(self._cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(
-            bvp, sol.tau, sol.y, sol.f, tf, s
-        )
-        status = require_positive_final_time(sol).status
+    def _summarise(self, bvp, tau, y, p, f, status, s):
+        """Per-path strict status, t_f, cost, samples of y and V at scaled times s."""
+        tf = p[:, 0]
+        cost = jax.vmap(self._cost, in_axes=(None, 0, 0, 0, 0))(bvp, tau, y, f, tf)
+        ys = jax.vmap(lambda t, y_, f_: hermite_evaluate(t, y_, f_, s)[0])(tau, y, f)
+        ctg = jax.vmap(self._cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(bvp, tau, y, f, tf, s)
         finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(ys), axis=(1, 2))
         status = jnp.where((status == Status.SUCCESS) & ~finite, Status.NONFINITE, status)
-        return dict(status=status.astype(jnp.int32), tf=tf, cost=cost, ys=ys, ctg=ctg,
-                    error=sol.error, iterations=sol.iterations)
+        return dict(status=status.astype(jnp.int32), tf=tf, cost=cost, ys=ys, ctg=ctg)
 
     # ---- quadrature of the running cost on the solution's interpolant ------------------------
     def _running_cost(self, pmp, y):
@@ -223,6 +239,33 @@ class LandingPipeline(eqx.Module):
         i = jnp.clip(jnp.searchsorted(tau, s, side="right") - 1, 0, tau.shape[0] - 2)
         head = self._integral(bvp.pmp, tau, y, f, s, tau[i + 1])
         return tf * (head + after[i + 1])
+
+
+def _no_gradient(tree):
+    """Return `tree` with gradients stopped at every array leaf."""
+    return jax.tree.map(lambda a: jax.lax.stop_gradient(a) if eqx.is_array(a) else a, tree)
+
+
+def _differentiable(bvp, tau, y, p, args, valid):
+    """Return (y, p, f = dy/dtau) per path, differentiable with respect to x0 (in `args`) and
+    the model's array fields (in `bvp`) by the implicit function theorem on each fixed mesh.
+
+    Values are unchanged where `valid`; failed paths get finite placeholder values and zero
+    derivatives, so that they cannot put NaN into gradients of shared model parameters."""
+    y = jnp.where(valid[:, None, None], y, 0.0)
+    p = jnp.where(valid[:, None], p, 1.0)
+    y, p = jax.vmap(implicit_solution, in_axes=(None, 0, 0, 0, 0, 0))(bvp, tau, y, p, args, valid)
+    rhs = jax.vmap(bvp.rhs, in_axes=(0, 0, None, None))
+    f = jax.vmap(rhs)(tau, y, p, args)
+    return y, p, f
+
+
+def _pad_start(tau, y, f, n_total):
+    """Return (tau, y, f) with the first node repeated to n_total nodes: zero-length intervals
+    at tau = 0, on which any collocation solution stays exact and the interpolant is unchanged."""
+    pad = n_total - tau.shape[0]
+    repeat = lambda a: jnp.concatenate([jnp.repeat(a[:1], pad, axis=0), a], axis=0)
+    return repeat(tau), repeat(y), repeat(f)
 
 
 def _halve_intervals(tau):

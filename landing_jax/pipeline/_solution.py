@@ -22,6 +22,8 @@ class LandingSolution(eqx.Module):
     - `t` (B, M): times, uniform on [0, t_f] per path.
     - `x`, `lam` (B, M, 12): state and costate; `u`, `thrust` (B, M, 4): controls and rotor
       thrusts; `cost_to_go` (B, M): the remaining cost V(x(t)) along the path.
+    - `in_initial_set` (B,): whether x0 lies in the paper's S0 (the box the t_f network and
+      the shipped defaults were built on); rows outside it are still solved, and flagged.
     - `error` (B,): the collocation error estimate; `iterations` (B,): Newton iterations in all
       solves; `homotopy_steps` (B,): continuation steps used; `candidate` (B,): which candidate
       homotopy gave the kept extremal.
@@ -38,6 +40,7 @@ class LandingSolution(eqx.Module):
     u: Float[Array, "B M 4"]
     thrust: Float[Array, "B M 4"]
     cost_to_go: Float[Array, "B M"]
+    in_initial_set: Bool[Array, " B"]
     error: Float[Array, " B"]
     iterations: Int[Array, " B"]
     homotopy_steps: Int[Array, " B"]
