@@ -33,10 +33,12 @@ def main(argv=None):
     parser.add_argument("--schedule", default=None, help="geometric|uniform|adaptive (default: shipped)")
     parser.add_argument("--march-max-iterations", type=int, default=None)
     parser.add_argument("--march-max-jacobians", type=int, default=None)
+    parser.add_argument("--dtype", default="float64", choices=["float64", "float32"],
+                        help="precision of the landing_jax solve (float32 for GPU throughput)")
     parser.add_argument("--out", default="results/bench_pipeline.json")
     args = parser.parse_args(argv)
 
-    x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.batch))
+    x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.batch)).astype(args.dtype)
     options = dict(n_steps=args.n_steps)
     for key in ("schedule", "march_max_iterations", "march_max_jacobians"):
         if getattr(args, key) is not None:
@@ -51,7 +53,7 @@ def main(argv=None):
     success = np.asarray(sol.success)
 
     scipy_ok, scipy_cost, t0 = [], [], time.perf_counter()
-    for x in x0[: args.scipy_count]:
+    for x in x0[: args.scipy_count].astype(np.float64):
         r = space_marching(x, tf_guess=24.0, K=60)
         scipy_ok.append(r.success)
         scipy_cost.append(r.result.cost if r.success else np.nan)
@@ -60,6 +62,7 @@ def main(argv=None):
     both = np.asarray(scipy_ok) & success[: args.scipy_count]
     out = {
         "batch": args.batch,
+        "dtype": args.dtype,
         "options": options,
         "s_per_path": ours_s,
         "success_rate": float(success.mean()),

@@ -3,6 +3,7 @@
     python experiments/paper_experiments.py table1 --n 100 --seed 0
     python experiments/paper_experiments.py fig2 --n 100 --seed 0
     python experiments/paper_experiments.py fig3 --n 100 --seed 0 [--schedule geometric]
+    python experiments/paper_experiments.py fig5 --n 100 --seed 1 --ks 20,60
 
 - table1: Alg. 1 (free-time solve from the trivial path) for t_f guesses 4, 8, ..., 24, all
   guesses in one batch of n * 6 paths; the paper's Table 1 (read from its .tex) beside ours.
@@ -11,6 +12,10 @@
 - fig3: Alg. 3 (space marching in K steps at t_f = 24, then the free-time solve) for
   K in {10, 20, 40, 60}: success rate and time per path, timed after a first (compiling) call
   on the same shapes; the first call's time is reported separately.
+- fig5: Alg. 3 as in fig3, with the t_f guess of each state from the constant 24, the linear
+  least-squares fit or the shipped MLP, for each K: success rate and time per path. The two
+  fitted predictors were trained on the dataset of seed 0 (results/dataset_128), so use
+  another seed here (--seed 1) to evaluate them on states they have not seen.
 
 States are n uniform samples of the paper's S0 (`sample_initial_states(jax.random.key(seed),
 n)`). Success is strict: solver SUCCESS (Newton, collocation error, boundary residuals within
@@ -372,6 +377,63 @@ def fig3(args) -> dict:
                 tf_guess=args.tf, ks=ks, results=results)
 
 
+def fig5(args) -> dict:
+    """Alg. 3 with the t_f guess from a constant, the linear fit or the MLP, vs K (Fig. 5)."""
+    from landing_jax.tf_predictor import (ConstantTfPredictor, default_predictor,
+                                          reference_linear_predictor)
+
+    ks = parse_ints(args.ks)
+    x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
+    predictors = {"constant": ConstantTfPredictor(args.tf), "linear": reference_linear_predictor(),
+                  "mlp": default_predictor()}
+    names = args.tf_predictors.split(",")
+    guesses = {name: np.asarray(predictors[name](jnp.asarray(x0)), float) for name in names}
+    solver, model = CollocationSolver(tol=args.tol), Quadrotor()
+    results, path_out = [], []
+    for k in ks:
+        def fn(x, t, active, k=k):
+            march, free = algorithm_3(solver, model, x, t, k, args.nodes, "uniform",
+                                      args.condition, active=active)
+            f = dict(reached=march.reached, failed_status=march.failed_status)
+            f.update({"free_" + key: v for key, v in sol_fields(free).items()})
+            return f
+
+        _, size = chunks(args.n, args.batch)
+        run_chunked(fn, x0[:size], guesses[names[0]][:size], args.batch)  # compiles
+        for name in names:  # t_f is data: one compiled program per K for every predictor
+            t0 = time.perf_counter()
+            out, _ = run_chunked(fn, x0, guesses[name], args.batch)
+            wall = time.perf_counter() - t0
+            ok = out["free_status"] == Status.SUCCESS
+            results.append(dict(predictor=name, K=k, success_rate=float(ok.mean()),
+                                march_reached_rate=float(out["reached"].mean()),
+                                s_per_path=wall / args.n, n=args.n))
+            for row in path_rows(x0, guesses[name], out):
+                path_out.append({"predictor": name, "K": k, **row})
+            print(f"  K = {k}, {name}: {ok.mean():.0%} in {wall:.1f} s", flush=True)
+    out_dir = Path(args.out)
+    write_csv(out_dir / "fig5.csv", results)
+    write_csv(out_dir / "fig5_paths.csv", path_out)
+
+    plt = figure()
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9, 3.5))
+    for name in names:
+        rs = [r for r in results if r["predictor"] == name]
+        ax.plot(ks, [100 * r["success_rate"] for r in rs], marker="o", label=name)
+        ax2.plot(ks, [r["s_per_path"] for r in rs], marker="o", label=name)
+    ax.set_xlabel("marching steps K"); ax.set_ylabel("success rate (%)"); ax.set_ylim(0, 100)
+    ax2.set_xlabel("marching steps K"); ax2.set_ylabel("time per path (s)"); ax2.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+    fig.suptitle(f"Alg. 3 (uniform steps) with predicted $t_f$ guesses (n = {args.n})")
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig5.png", dpi=120)
+    print("predictor |  K | success | march reached | s/path")
+    for r in results:
+        print(f"{r['predictor']:>9} | {r['K']:2d} | {fmt_rate(r['success_rate'])}  | "
+              f"{fmt_rate(r['march_reached_rate'])}        | {r['s_per_path']:.3f}")
+    return dict(experiment="fig5", **common(args), ks=ks, results=results)
+
+
 def _finite(obj):
     """Replace NaN/inf floats by None, so that the printed JSON is strict."""
     if isinstance(obj, dict):
@@ -419,9 +481,14 @@ def main(argv=None) -> int:
     p.add_argument("--schedule", default="uniform", choices=["uniform", "geometric"])
     p.add_argument("--march-start", type=float, default=1e-3,
                    help="first s of the geometric schedule (default 1e-3)")
+    p = sub.add_parser("fig5", help="Alg. 3 with constant / linear / MLP t_f guesses vs K (Fig. 5)")
+    add_common(p)
+    p.add_argument("--ks", default="10,20,40,60", help="comma-separated marching steps K")
+    p.add_argument("--tf", type=float, default=24.0, help="the constant predictor's t_f")
+    p.add_argument("--tf-predictors", default="constant,linear,mlp")
     args = parser.parse_args(argv)
 
-    result = {"table1": table1, "fig2": fig2, "fig3": fig3}[args.command](args)
+    result = {"table1": table1, "fig2": fig2, "fig3": fig3, "fig5": fig5}[args.command](args)
     print(json.dumps(_finite(result)))
     return 0
 

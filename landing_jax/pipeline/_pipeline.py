@@ -103,7 +103,9 @@ class LandingPipeline(eqx.Module):
         # The solve itself is not differentiated (no gradients through Newton iterations or
         # homotopies): derivatives come from the implicit function theorem at the converged
         # solutions (`_differentiable`), with respect to x0 and the model's array fields.
-        this = _no_gradient(self)
+        # float32 inputs run in float32 throughout (for GPU throughput): the model follows x0.
+        model = _as_dtype(self.model, dtype)
+        this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
         safe_x0 = jax.lax.stop_gradient(safe_x0_d)
         tf_pred = jnp.clip(this.tf_predictor(safe_x0).astype(dtype), 1.0, 60.0)
 
@@ -117,7 +119,7 @@ class LandingPipeline(eqx.Module):
 
         fixed = PontryaginBVP(this.model, free_time=False)
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
-        free_d = PontryaginBVP(self.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
         cand_x0_d = jnp.tile(safe_x0_d, (n_cand, 1))
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians)
@@ -196,7 +198,7 @@ class LandingPipeline(eqx.Module):
             x=masked(xs),
             lam=masked(lams),
             u=masked(us),
-            thrust=masked(self.model.rotor_thrusts(us)),
+            thrust=masked(model.rotor_thrusts(us).astype(dtype)),
             cost_to_go=masked(take(out["ctg"])),
             in_initial_set=in_initial_set(jax.lax.stop_gradient(x0)),
             error=error[pick],
@@ -218,7 +220,7 @@ class LandingPipeline(eqx.Module):
     # ---- quadrature of the running cost on the solution's interpolant ------------------------
     def _running_cost(self, pmp, y):
         x, lam = y[:12], y[12:]
-        return self.model.running_cost(x, pmp.optimal_control(x, lam))
+        return pmp.ocp.running_cost(x, pmp.optimal_control(x, lam))
 
     def _integral(self, pmp, tau, y, f, a, b):
         """int_a^b L dtau by 3-point Gauss-Legendre on the cubic interpolant, for a, b (M,)."""
@@ -239,6 +241,11 @@ class LandingPipeline(eqx.Module):
         i = jnp.clip(jnp.searchsorted(tau, s, side="right") - 1, 0, tau.shape[0] - 2)
         head = self._integral(bvp.pmp, tau, y, f, s, tau[i + 1])
         return tf * (head + after[i + 1])
+
+
+def _as_dtype(tree, dtype):
+    """Return `tree` with its floating-point arrays cast to `dtype`."""
+    return jax.tree.map(lambda a: a.astype(dtype) if eqx.is_inexact_array(a) else a, tree)
 
 
 def _no_gradient(tree):
