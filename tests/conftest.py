@@ -1,5 +1,9 @@
 """Test configuration: float64 everywhere, and the shared reference solutions as a fixture."""
 
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import jax
@@ -8,6 +12,28 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+
+# A persistent compilation cache for the session, shared with the notebook kernels that
+# tests/test_notebooks.py starts: they solve with the settings these tests compile, and load
+# the programs instead of compiling them again.
+if os.environ.get("LANDING_JAX_TEST_CACHE"):
+    _JAX_CACHE = Path(os.environ["LANDING_JAX_TEST_CACHE"])
+else:
+    _JAX_CACHE = Path(tempfile.mkdtemp(prefix="landing_jax_cache_"))
+    atexit.register(shutil.rmtree, _JAX_CACHE, ignore_errors=True)
+jax.config.update("jax_compilation_cache_dir", str(_JAX_CACHE))
+
+
+@pytest.fixture(scope="session")
+def jax_cache_dir() -> Path:
+    """The session's persistent JAX compilation cache directory."""
+    return _JAX_CACHE
+
+
+def pytest_collection_modifyitems(config, items):
+    """Run the notebook tests last, when the compilation cache holds the other tests' programs."""
+    items.sort(key=lambda item: item.nodeid.startswith("tests/test_notebooks.py"))
+
 
 #: Independent SciPy solutions of the quadrotor landing problem (see the README beside it).
 REFERENCE_PATH = (

@@ -82,6 +82,13 @@ def test_returned_paths_satisfy_the_boundary_conditions_and_value_identities(sol
     np.testing.assert_allclose(thrust.sum(-1), np.asarray(solution.u)[ok][..., 0], rtol=1e-10)
 
 
+def test_small_batches_share_compiled_programs_through_power_of_two_buckets():
+    from landing_jax.pipeline import bucket_size
+
+    assert [bucket_size(b) for b in (1, 2, 3, 4, 5, 64, 65, 256, 300)] == [
+        4, 4, 4, 4, 8, 64, 128, 256, 300]
+
+
 def test_a_single_state_gives_a_batch_of_one_and_bad_shapes_raise():
     with pytest.raises(ValueError, match=r"\(12,\) or \(B, 12\)"):
         landing_jax.solve(np.zeros((3, 11)))
@@ -171,3 +178,19 @@ def test_batch_sharded_over_two_devices_equals_the_single_device_solve(batch, so
     for key in ("tf", "cost", "x", "lam"):
         np.testing.assert_allclose(sharded[key], np.asarray(getattr(solution, key)), rtol=1e-9,
                                    atol=1e-9, equal_nan=True)
+
+
+@pytest.mark.slow
+def test_gradient_in_the_mass_matches_central_differences_of_the_pipeline(batch):
+    # `-m slow`: three compiled programs. Through the whole pipeline: the model is a field of
+    # the pipeline, and a gradient with respect to its mass goes through the same implicit
+    # differentiation as x0's. Differences of re-solved pipelines, with the default Newton
+    # tolerance, agree to about 1e-3.
+    from landing_jax.models import Quadrotor
+
+    x0 = jnp.asarray(batch[:2])
+    cost = lambda m: landing_jax.solve(x0, model=Quadrotor(mass=m), **OPTIONS).cost.sum()
+    grad = float(jax.grad(cost)(jnp.asarray(2.0)))
+    step = 1e-3
+    fd = float(cost(jnp.asarray(2.0 + step)) - cost(jnp.asarray(2.0 - step))) / (2 * step)
+    np.testing.assert_allclose(grad, fd, rtol=1e-3)

@@ -1,6 +1,7 @@
 """The paper's method end to end: `solve(x0)` for one state or a batch."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike
@@ -28,6 +29,30 @@ def _validated_x0(x0: ArrayLike):
     return x0
 
 
+#: `solve` pads a batch of B <= MAX_BUCKET rows up to the next power of two (at least
+#: MIN_BUCKET), so that batches of 1, 2, 3 or 4 states share one compiled program (compiling
+#: takes minutes on a CPU; solving 4 states instead of 1 takes seconds). Larger batches run
+#: at their own size.
+MIN_BUCKET, MAX_BUCKET = 4, 256
+
+
+def bucket_size(batch: int) -> int:
+    """Return the batch size `solve` compiles for a batch of `batch` rows."""
+    if batch > MAX_BUCKET:
+        return batch
+    return max(MIN_BUCKET, 1 << (batch - 1).bit_length())
+
+
+def pad_rows(tree, size: int):
+    """Return `tree` with every leaf's leading axis padded to `size` with copies of its last row."""
+    def pad(a):
+        a = jnp.asarray(a)
+        extra = size - a.shape[0]
+        return a if extra == 0 else jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)])
+
+    return jax.tree.map(pad, tree)
+
+
 def _resolve_pipeline(pipeline: LandingPipeline | None, options: dict) -> LandingPipeline:
     """Return `pipeline`, or the default one with `options`, cached per options."""
     if pipeline is not None:
@@ -51,17 +76,22 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
     bad values (NaN/inf, |theta| near pi/2) fail alone with a status; a wrong shape raises
     ValueError. `options` override fields of the default `LandingPipeline` (e.g. `n_steps`,
     `n_nodes`, `tol`, `tf_predictor`, `model`); or pass a ready `pipeline`. jit-compiled: the
-    first call for a batch size compiles (minutes on CPU), later calls reuse it.
+    first call for a batch size compiles (minutes on CPU), later calls reuse it; batches of up
+    to 256 rows are padded to a power of two (at least 4) first, so that nearby sizes share
+    one compiled program (`bucket_size`).
 
     Differentiable: `jax.grad` / `jax.jvp` of any output with respect to x0, or to the arrays
     of `model` (mass, inertia), use the implicit function theorem at the converged solutions
     (not the Newton iterations); e.g. `jax.grad(lambda x: solve(x).cost.sum())(x0)` equals
     lambda(0) up to the discretisation error. Failed rows have zero gradient.
     """
-    return _run(_resolve_pipeline(pipeline, options), _validated_x0(x0))
+    x0 = _validated_x0(x0)
+    batch = x0.shape[0]
+    solution = _run(_resolve_pipeline(pipeline, options), pad_rows(x0, bucket_size(batch)))
+    return jax.tree.map(lambda a: a[:batch], solution)
 
 
 from ._sharding import batch_mesh, solve_sharded  # noqa: E402
 
-__all__ = ["LandingPipeline", "LandingSolution", "batch_mesh", "default_pipeline", "solve",
-           "solve_sharded"]
+__all__ = ["LandingPipeline", "LandingSolution", "batch_mesh", "bucket_size", "default_pipeline",
+           "solve", "solve_sharded"]

@@ -105,5 +105,11 @@ def verify(solution, model: Quadrotor | None = None, *, n_segments: int = 33, rt
     t, x, lam = clean(solution.t), clean(solution.x), clean(solution.lam)
     # Failed rows get a harmless one-second zero path so that nothing non-finite is integrated.
     t = jnp.where(success[:, None], t, jnp.linspace(0.0, 1.0, t.shape[1])[None])
-    return _verify(model, t, x, lam, jnp.asarray(solution.x0), clean(solution.cost), success,
-                   n_segments, rtol, atol, (max_defect, max_landing_error, max_cost_gap))
+    # Padded to `solve`'s batch buckets, so that small batches share compiled programs.
+    from ..pipeline import bucket_size, pad_rows
+
+    batch = success.shape[0]
+    rows = pad_rows((t, x, lam, jnp.asarray(solution.x0), clean(solution.cost), success),
+                    bucket_size(batch))
+    check = _verify(model, *rows, n_segments, rtol, atol, (max_defect, max_landing_error, max_cost_gap))
+    return jax.tree.map(lambda a: a[:batch], check)
