@@ -36,6 +36,7 @@ def _solve_in_chunks(x0: np.ndarray, batch_size: int, progress: bool, options: d
     import landing_jax
 
     parts = []
+    x0 = np.asarray(x0)
     for start in tqdm(range(0, x0.shape[0], batch_size), desc="solving", unit="batch",
                       disable=not progress):
         chunk = x0[start : start + batch_size]
@@ -44,8 +45,44 @@ def _solve_in_chunks(x0: np.ndarray, batch_size: int, progress: bool, options: d
             # Pad the last chunk so that every chunk reuses one compiled program.
             chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch_size - n, 0)])
         sol = landing_jax.solve(chunk, **options)
-        parts.append({k: np.asarray(getattr(sol, k))[:n] for k in SOLUTION_KEYS})
+        parts.append({k: np.array(getattr(sol, k))[:n] for k in SOLUTION_KEYS})
     return {k: np.concatenate([p[k] for p in parts]) for k in SOLUTION_KEYS}
+
+
+VERIFY_KEYS = ("defect", "landing_error", "cost_rel_gap", "passed")
+#: Outputs that are NaN on a failed row.
+PATH_KEYS = ("tf", "cost", "t", "x", "lam", "u", "thrust", "cost_to_go")
+
+
+def _verification(out: dict) -> dict:
+    import landing_jax
+
+    check = landing_jax.verify(argparse.Namespace(**out))
+    return {f"verify_{key}": np.array(getattr(check, key)) for key in VERIFY_KEYS}
+
+
+def _refine_unverified(x0: np.ndarray, out: dict, batch_size: int, options: dict) -> int:
+    """Re-solve on a twice finer mesh (2N - 1 nodes) every success that failed the independent
+    verification, in place; rows that fail again become failures (VERIFICATION_FAILED), so that
+    no unverified path is saved as a solution. Returns the number of rows re-solved."""
+    from ._status import Status
+
+    redo = np.flatnonzero(out["success"] & ~out["verify_passed"])
+    if redo.size == 0:
+        return 0
+    fine_options = dict(options, n_nodes=2 * options["n_nodes"] - 1)
+    fine = _solve_in_chunks(x0[redo], batch_size, False, fine_options)
+    fine.update(_verification(fine))
+    ok = fine["success"] & fine["verify_passed"]
+    for key in (*SOLUTION_KEYS, *(f"verify_{k}" for k in VERIFY_KEYS)):
+        out[key][redo[ok]] = fine[key][ok]
+    bad = redo[~ok]
+    out["success"][bad] = False
+    out["status"][bad] = Status.VERIFICATION_FAILED
+    out["candidate"][bad] = -1
+    for key in PATH_KEYS:
+        out[key][bad] = np.nan
+    return int(redo.size)
 
 
 def _cmd_solve(args) -> int:
@@ -66,13 +103,11 @@ def _cmd_solve(args) -> int:
     out = _solve_in_chunks(x0, args.batch_size, not args.no_progress, options)
     from ._status import status_messages
 
-    out["reason"] = status_messages(out["status"])
+    refined = 0
     if not args.no_verify:
-        import landing_jax
-
-        check = landing_jax.verify(argparse.Namespace(**out))
-        for key in ("defect", "landing_error", "cost_rel_gap", "passed"):
-            out[f"verify_{key}"] = np.asarray(getattr(check, key))
+        out.update(_verification(out))
+        refined = _refine_unverified(x0, out, args.batch_size, options)
+    out["reason"] = status_messages(out["status"])
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
@@ -80,9 +115,12 @@ def _cmd_solve(args) -> int:
     tmp.replace(path)
     n_ok = int(out["success"].sum())
     print(f"solved {n_ok}/{len(x0)} paths; wrote {path}")
+    if refined:
+        print(f"re-solved {refined} paths that failed verification on a mesh of "
+              f"{2 * args.n_nodes - 1} nodes")
     if not args.no_verify and n_ok:
         ok = out["success"]
-        print(f"verified {int(out['verify_passed'].sum())}/{n_ok} successes independently: "
+        print(f"verified {int(out['verify_passed'][ok].sum())}/{n_ok} successes independently: "
               f"max segment defect {np.nanmax(out['verify_defect'][ok]):.1e}, max landing error "
               f"{np.nanmax(out['verify_landing_error'][ok]):.1e}, max cost gap "
               f"{np.nanmax(out['verify_cost_rel_gap'][ok]):.1e}")
@@ -157,7 +195,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/solution.npz", help="output .npz")
     p.add_argument("--batch-size", type=int, default=64, help="paths per compiled batch")
     p.add_argument("--no-verify", action="store_true",
-                   help="skip the independent diffrax verification of each success")
+                   help="skip the independent diffrax verification of each success (and the "
+                        "re-solve, on a twice finer mesh, of successes that fail it)")
     solver_options(p)
     p.set_defaults(run=_cmd_solve)
 

@@ -1,0 +1,76 @@
+"""`python -m landing_jax solve` verifies every success independently; a success that fails the
+verification is re-solved on a twice finer mesh, and if it fails again it is saved as a failure
+(VERIFICATION_FAILED), never as a solution. Fast: `solve` and `verify` are replaced by fakes."""
+
+import types
+
+import numpy as np
+import pytest
+
+import landing_jax
+from landing_jax import Status
+from landing_jax.cli import main
+
+
+def fake_solution(x0, n_nodes):
+    b, m = x0.shape[0], 5
+    t = np.linspace(0.0, 1.0, m)[None].repeat(b, 0)
+    fields = dict(
+        x0=x0, success=np.ones(b, bool), status=np.zeros(b, int), tf=np.full(b, float(n_nodes)),
+        cost=np.ones(b), t=t, x=np.zeros((b, m, 12)), lam=np.zeros((b, m, 12)),
+        u=np.zeros((b, m, 4)), thrust=np.zeros((b, m, 4)), cost_to_go=np.ones((b, m)),
+        in_initial_set=np.ones(b, bool), error=np.zeros(b), iterations=np.full(b, n_nodes),
+        homotopy_steps=np.zeros(b, int), candidate=np.zeros(b, int),
+    )
+    return types.SimpleNamespace(**fields)
+
+
+@pytest.fixture
+def fakes(monkeypatch):
+    calls = []
+
+    def solve(x0, n_nodes, **options):
+        calls.append((np.asarray(x0).copy(), n_nodes))
+        return fake_solution(np.asarray(x0), n_nodes)
+
+    def verify(sol, fails_fine=False):
+        # Row with x = 1 fails on the coarse mesh (tf stands for the mesh size here); with
+        # fails_fine it fails on the fine mesh too.
+        bad = (np.asarray(sol.x0)[:, 0] == 1.0) & ((np.asarray(sol.tf) < 100) | verify.fails_fine)
+        b = bad.shape[0]
+        return types.SimpleNamespace(defect=np.where(bad, 1e-3, 1e-6), landing_error=np.zeros(b),
+                                     cost_rel_gap=np.zeros(b), passed=~bad)
+
+    verify.fails_fine = False
+    monkeypatch.setattr(landing_jax, "solve", solve)
+    monkeypatch.setattr(landing_jax, "verify", verify)
+    return calls, verify
+
+
+def _run(tmp_path):
+    x0 = np.zeros((3, 12))
+    x0[1, 0] = 1.0
+    np.save(tmp_path / "in.npy", x0)
+    assert main(["solve", "--x0", str(tmp_path / "in.npy"), "--out", str(tmp_path / "out.npz"),
+                 "--no-progress"]) == 0
+    return np.load(tmp_path / "out.npz")
+
+
+def test_an_unverified_success_is_re_solved_on_a_finer_mesh(fakes, tmp_path):
+    calls, _ = fakes
+    out = _run(tmp_path)
+    assert [n for _, n in calls] == [81, 161]
+    np.testing.assert_array_equal(calls[1][0][:, 0], [1.0])  # only the unverified row
+    assert out["success"].all() and out["verify_passed"].all()
+    np.testing.assert_array_equal(out["tf"], [81.0, 161.0, 81.0])  # row 1 from the fine mesh
+
+
+def test_a_path_failing_verification_twice_is_saved_as_a_failure(fakes, tmp_path):
+    _, verify = fakes
+    verify.fails_fine = True
+    out = _run(tmp_path)
+    np.testing.assert_array_equal(out["success"], [True, False, True])
+    assert out["status"][1] == Status.VERIFICATION_FAILED
+    assert "verification" in str(out["reason"][1])
+    assert np.isnan(out["tf"][1]) and np.isnan(out["x"][1]).all()
+    assert np.isfinite(out["tf"][[0, 2]]).all()
