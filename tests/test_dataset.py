@@ -48,6 +48,7 @@ class FakeSolution:
     u: np.ndarray
     thrust: np.ndarray
     cost_to_go: np.ndarray
+    in_initial_set: np.ndarray
     error: np.ndarray
     iterations: np.ndarray
     homotopy_steps: np.ndarray
