@@ -113,12 +113,14 @@ def test_cli_solve_writes_the_documented_arrays_in_input_order(tmp_path, batch, 
 
 @pytest.mark.parametrize(
     "content, reason",
-    [(b"not a numpy file", "cannot read"), (None, "expected (B, 12)")],
+    [(b"not a numpy file", "cannot read"), (np.zeros((5, 7)), "expected (B, 12)"),
+     (np.full((2, 12), "a"), "expected floating point"), (b"", "cannot read")],
+    ids=["not-numpy", "wrong-shape", "wrong-dtype", "empty-file"],
 )
 def test_cli_refuses_unusable_input_with_one_line_and_nonzero_exit(tmp_path, capsys, content, reason):
     path = tmp_path / "in.npy"
-    if content is None:
-        np.save(path, np.zeros((5, 7)))
+    if isinstance(content, np.ndarray):
+        np.save(path, content)
     else:
         path.write_bytes(content)
     rc = main(["solve", "--x0", str(path), "--out", str(tmp_path / "o.npz"), "--no-progress"])
