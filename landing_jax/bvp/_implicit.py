@@ -52,11 +52,12 @@ def _implicit_jvp(static, primals, tangents):
 
     def residual_of(theta_):
         bvp_, args_ = eqx.combine(theta_, static)
-        return residual_vector(residual(bvp_, tau, y, p, args_), n_params)
+        return residual(bvp_, tau, y, p, args_)
 
     bvp, args = eqx.combine(theta, static)
-    _, d_res = jax.jvp(residual_of, (theta,), (d_theta,))
-    blocks = jacobian(bvp, tau, y, p, args, residual(bvp, tau, y, p, args), exact_midpoint=True)
+    res, d_res = jax.jvp(residual_of, (theta,), (d_theta,))
+    d_res = residual_vector(d_res, n_params)  # linear: the block layout of the tangent
+    blocks = jacobian(bvp, tau, y, p, args, res, exact_midpoint=True)
     blocks = _where_blocks(valid, blocks, _trivial_blocks(blocks))
     d_res = jax.tree.map(lambda r: jnp.where(valid, -r, 0.0), d_res)
     dz = solve(factor(blocks), *d_res)

@@ -21,6 +21,7 @@ from jaxtyping import Array, Float
 from .._status import Status
 from .._tree import where_batch
 from ..bvp import CollocationSolver, implicit_solution
+from ..bvp._collocation import _rhs_on
 from ..bvp._mesh import hermite_evaluate
 from ..continuation._algorithms import require_positive_final_time
 from ..continuation import AdaptiveMarch, adaptive_march, geometric_schedule, space_march, uniform_schedule
@@ -262,8 +263,7 @@ def _differentiable(bvp, tau, y, p, args, valid):
     y = jnp.where(valid[:, None, None], y, 0.0)
     p = jnp.where(valid[:, None], p, 1.0)
     y, p = jax.vmap(implicit_solution, in_axes=(None, 0, 0, 0, 0, 0))(bvp, tau, y, p, args, valid)
-    rhs = jax.vmap(bvp.rhs, in_axes=(0, 0, None, None))
-    f = jax.vmap(rhs)(tau, y, p, args)
+    f = jax.vmap(_rhs_on, in_axes=(None, 0, 0, 0, 0))(bvp, tau, y, p, args)
     return y, p, f
 
 

@@ -14,7 +14,6 @@ whose local shards (`.addressable_shards`) each process saves. The dataset gener
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import ArrayLike
@@ -46,16 +45,14 @@ def solve_sharded(
     batch is padded to a multiple of the device count with copies of its last row, which are
     dropped from the result.
     """
-    from . import _resolve_pipeline, _validated_x0
+    from . import _resolve_pipeline, _validated_x0, pad_rows
 
     x0 = _validated_x0(x0)
     pipeline = _resolve_pipeline(pipeline, options)
     mesh = batch_mesh() if mesh is None else mesh
     n_dev = mesh.shape["batch"]
     batch = x0.shape[0]
-    padded = -(-batch // n_dev) * n_dev
-    if padded != batch:
-        x0 = jnp.concatenate([x0, jnp.repeat(x0[-1:], padded - batch, axis=0)])
+    x0 = pad_rows(x0, -(-batch // n_dev) * n_dev)
     x0 = jax.device_put(x0, NamedSharding(mesh, PartitionSpec("batch")))
     solution = _run_sharded(pipeline, x0, mesh)
     return jax.tree.map(lambda a: a[:batch], solution)
