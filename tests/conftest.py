@@ -13,14 +13,17 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-# A persistent compilation cache for the session, shared with the notebook kernels that
-# tests/test_notebooks.py starts: they solve with the settings these tests compile, and load
-# the programs instead of compiling them again.
-if os.environ.get("LANDING_JAX_TEST_CACHE"):
-    _JAX_CACHE = Path(os.environ["LANDING_JAX_TEST_CACHE"])
-else:
-    _JAX_CACHE = Path(tempfile.mkdtemp(prefix="landing_jax_cache_"))
-    atexit.register(shutil.rmtree, _JAX_CACHE, ignore_errors=True)
+# A persistent compilation cache for the session, shared by the pytest-xdist workers and the
+# notebook kernels that tests/test_notebooks.py starts: they solve with the settings these
+# tests compile, and load the programs instead of compiling them again. The first process to
+# import this file (the xdist controller, or the only process without xdist) creates it and
+# passes it on through the environment, which the workers and kernels inherit; that process
+# also removes it at exit, after the workers have finished.
+if not os.environ.get("LANDING_JAX_TEST_CACHE"):
+    _created = tempfile.mkdtemp(prefix="landing_jax_cache_")
+    os.environ["LANDING_JAX_TEST_CACHE"] = _created
+    atexit.register(shutil.rmtree, _created, ignore_errors=True)
+_JAX_CACHE = Path(os.environ["LANDING_JAX_TEST_CACHE"])
 jax.config.update("jax_compilation_cache_dir", str(_JAX_CACHE))
 
 
