@@ -2,8 +2,12 @@
 
     python experiments/final_pipeline.py --n 1000 --seed 2024
 
+Every success is verified independently (`landing_jax.verify`); a success that fails is
+re-solved on a twice finer mesh and counted as a failure if it fails again
+(`landing_jax.pipeline.refine_unverified`, as `python -m landing_jax solve` does).
+
 Writes results/final/paths.csv (one row per state: x0, success, status, t_f, cost, homotopy
-steps, verification numbers), results/final/tf_histogram.png (the paper's Fig. 4: t_f* over the
+steps, verification numbers, whether it was refined), results/final/tf_histogram.png (the paper's Fig. 4: t_f* over the
 solved paths) and results/final/summary.json; the last printed line is that JSON object.
 """
 
@@ -32,7 +36,7 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
 
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
-    rows, fields, wall = [], None, 0.0
+    parts, wall = [], 0.0
     for start in range(0, args.n, args.batch):
         chunk = x0[start : start + args.batch]
         n = chunk.shape[0]
@@ -43,19 +47,27 @@ def main(argv=None):
         elapsed = time.perf_counter() - t0
         if start > 0:  # the first chunk includes compilation
             wall += elapsed
-        check = landing_jax.verify(sol)
-        reasons = sol.reasons
-        for i in range(n):
-            row = {name: float(chunk[i, k]) for k, name in enumerate(STATE_NAMES)}
-            row.update(
-                success=bool(sol.success[i]), status=reasons[i], tf=float(sol.tf[i]),
-                cost=float(sol.cost[i]), homotopy_steps=int(sol.homotopy_steps[i]),
-                candidate=int(sol.candidate[i]), defect=float(check.defect[i]),
-                landing_error=float(check.landing_error[i]), cost_rel_gap=float(check.cost_rel_gap[i]),
-                verified=bool(check.passed[i]),
-            )
-            rows.append(row)
-        print(f"{start + n}/{args.n}: {sum(r['success'] for r in rows)} solved", flush=True)
+        parts.append(jax.tree.map(lambda a: np.asarray(a)[:n], sol))
+        print(f"{start + n}/{args.n}: {sum(int(p.success.sum()) for p in parts)} solved", flush=True)
+    solution = jax.tree.map(lambda *a: np.concatenate(a), *parts)
+    first_check = landing_jax.verify(solution)
+    verified_first = np.asarray(first_check.passed)[np.asarray(solution.success)]
+    # Successes that fail the independent check are re-solved on a twice finer mesh; those
+    # that fail again become VERIFICATION_FAILED failures (landing_jax.pipeline.refine_unverified).
+    result = landing_jax.pipeline.refine_unverified(solution, first_check, batch_size=args.batch)
+    sol, check = result.solution, result.verification
+    reasons = sol.reasons
+    rows = []
+    for i in range(args.n):
+        row = {name: float(x0[i, k]) for k, name in enumerate(STATE_NAMES)}
+        row.update(
+            success=bool(sol.success[i]), status=reasons[i], tf=float(sol.tf[i]),
+            cost=float(sol.cost[i]), homotopy_steps=int(sol.homotopy_steps[i]),
+            candidate=int(sol.candidate[i]), defect=float(check.defect[i]),
+            landing_error=float(check.landing_error[i]), cost_rel_gap=float(check.cost_rel_gap[i]),
+            verified=bool(check.passed[i]), refined=bool(result.refined[i]),
+        )
+        rows.append(row)
     fields = list(rows[0])
     with open(out / "paths.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
@@ -71,6 +83,8 @@ def main(argv=None):
         "seed": args.seed,
         "success_rate": float(success.mean()),
         "verified_rate_of_successes": float(verified[success].mean()) if success.any() else float("nan"),
+        "verified_before_refinement": f"{int(verified_first.sum())}/{verified_first.size}",
+        "refined": int(result.refined.sum()),
         "max_defect": float(np.nanmax([r["defect"] for r in rows])),
         "max_landing_error": float(np.nanmax([r["landing_error"] for r in rows])),
         "max_cost_rel_gap": float(np.nanmax([r["cost_rel_gap"] for r in rows])),

@@ -8,7 +8,14 @@ jax.config.update("jax_enable_x64", True)
 
 from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor, validation  # noqa: E402
 from ._status import Status, status_messages  # noqa: E402
-from .pipeline import LandingPipeline, LandingSolution, solve, solve_sharded  # noqa: E402
+from .pipeline import (  # noqa: E402
+    LandingPipeline,
+    LandingSolution,
+    VerifiedLanding,
+    solve,
+    solve_sharded,
+    solve_verified,
+)
 from .validation import Verification, verify  # noqa: E402
 
 __all__ = [
@@ -23,9 +30,11 @@ __all__ = [
     "pipeline",
     "solve",
     "solve_sharded",
+    "solve_verified",
     "status_messages",
     "tf_predictor",
     "validation",
     "Verification",
+    "VerifiedLanding",
     "verify",
 ]

@@ -30,59 +30,7 @@ def _load_x0(path: str) -> np.ndarray:
     return x0.astype(np.float64)
 
 
-def _solve_in_chunks(x0: np.ndarray, batch_size: int, progress: bool, options: dict) -> dict:
-    from tqdm.auto import tqdm
-
-    import landing_jax
-
-    parts = []
-    x0 = np.asarray(x0)
-    for start in tqdm(range(0, x0.shape[0], batch_size), desc="solving", unit="batch",
-                      disable=not progress):
-        chunk = x0[start : start + batch_size]
-        n = chunk.shape[0]
-        if n < batch_size and x0.shape[0] > batch_size:
-            # Pad the last chunk so that every chunk reuses one compiled program.
-            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch_size - n, 0)])
-        sol = landing_jax.solve(chunk, **options)
-        parts.append({k: np.array(getattr(sol, k))[:n] for k in SOLUTION_KEYS})
-    return {k: np.concatenate([p[k] for p in parts]) for k in SOLUTION_KEYS}
-
-
 VERIFY_KEYS = ("defect", "landing_error", "cost_rel_gap", "passed")
-#: Outputs that are NaN on a failed row.
-PATH_KEYS = ("tf", "cost", "t", "x", "lam", "u", "thrust", "cost_to_go")
-
-
-def _verification(out: dict) -> dict:
-    import landing_jax
-
-    check = landing_jax.verify(argparse.Namespace(**out))
-    return {f"verify_{key}": np.array(getattr(check, key)) for key in VERIFY_KEYS}
-
-
-def _refine_unverified(x0: np.ndarray, out: dict, batch_size: int, options: dict) -> int:
-    """Re-solve on a twice finer mesh (2N - 1 nodes) every success that failed the independent
-    verification, in place; rows that fail again become failures (VERIFICATION_FAILED), so that
-    no unverified path is saved as a solution. Returns the number of rows re-solved."""
-    from ._status import Status
-
-    redo = np.flatnonzero(out["success"] & ~out["verify_passed"])
-    if redo.size == 0:
-        return 0
-    fine_options = dict(options, n_nodes=2 * options["n_nodes"] - 1)
-    fine = _solve_in_chunks(x0[redo], batch_size, False, fine_options)
-    fine.update(_verification(fine))
-    ok = fine["success"] & fine["verify_passed"]
-    for key in (*SOLUTION_KEYS, *(f"verify_{k}" for k in VERIFY_KEYS)):
-        out[key][redo[ok]] = fine[key][ok]
-    bad = redo[~ok]
-    out["success"][bad] = False
-    out["status"][bad] = Status.VERIFICATION_FAILED
-    out["candidate"][bad] = -1
-    for key in PATH_KEYS:
-        out[key][bad] = np.nan
-    return int(redo.size)
 
 
 def _cmd_solve(args) -> int:
@@ -100,13 +48,22 @@ def _cmd_solve(args) -> int:
         x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.random))
     options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
                "tf_predictor": args.tf_predictor}
-    out = _solve_in_chunks(x0, args.batch_size, not args.no_progress, options)
     from ._status import status_messages
+    from .pipeline import solve_chunked, solve_verified
 
+    chunking = {"batch_size": args.batch_size, "progress": not args.no_progress}
     refined = 0
+    if args.no_verify:
+        solution = solve_chunked(x0, **chunking, **options)
+    else:
+        # Every success is verified independently; those that fail are re-solved on a twice
+        # finer mesh, and saved as VERIFICATION_FAILED failures if they fail again.
+        result = solve_verified(x0, **chunking, **options)
+        solution = result.solution
+        refined = int(result.refined.sum())
+    out = {key: np.asarray(getattr(solution, key)) for key in SOLUTION_KEYS}
     if not args.no_verify:
-        out.update(_verification(out))
-        refined = _refine_unverified(x0, out, args.batch_size, options)
+        out.update({f"verify_{k}": np.asarray(getattr(result.verification, k)) for k in VERIFY_KEYS})
     out["reason"] = status_messages(out["status"])
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

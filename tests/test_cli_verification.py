@@ -1,8 +1,7 @@
-"""`python -m landing_jax solve` verifies every success independently; a success that fails the
-verification is re-solved on a twice finer mesh, and if it fails again it is saved as a failure
-(VERIFICATION_FAILED), never as a solution. Fast: `solve` and `verify` are replaced by fakes."""
-
-import types
+"""`landing_jax.solve_verified` and `python -m landing_jax solve` verify every success
+independently; a success that fails the verification is re-solved on a twice finer mesh, and if
+it fails again it is saved as a failure (VERIFICATION_FAILED), never as a solution. Fast: the
+pipeline's `solve` and `verify` are replaced by fakes."""
 
 import numpy as np
 import pytest
@@ -15,35 +14,36 @@ from landing_jax.cli import main
 def fake_solution(x0, n_nodes):
     b, m = x0.shape[0], 5
     t = np.linspace(0.0, 1.0, m)[None].repeat(b, 0)
-    fields = dict(
+    return landing_jax.LandingSolution(
         x0=x0, success=np.ones(b, bool), status=np.zeros(b, int), tf=np.full(b, float(n_nodes)),
         cost=np.ones(b), t=t, x=np.zeros((b, m, 12)), lam=np.zeros((b, m, 12)),
         u=np.zeros((b, m, 4)), thrust=np.zeros((b, m, 4)), cost_to_go=np.ones((b, m)),
         in_initial_set=np.ones(b, bool), error=np.zeros(b), iterations=np.full(b, n_nodes),
         homotopy_steps=np.zeros(b, int), candidate=np.zeros(b, int),
     )
-    return types.SimpleNamespace(**fields)
 
 
 @pytest.fixture
 def fakes(monkeypatch):
     calls = []
 
-    def solve(x0, n_nodes, **options):
-        calls.append((np.asarray(x0).copy(), n_nodes))
-        return fake_solution(np.asarray(x0), n_nodes)
+    def solve(x0, pipeline):
+        calls.append((np.asarray(x0).copy(), pipeline.n_nodes))
+        return fake_solution(np.asarray(x0), pipeline.n_nodes)
 
-    def verify(sol, fails_fine=False):
+    def verify(sol):
         # Row with x = 1 fails on the coarse mesh (tf stands for the mesh size here); with
         # fails_fine it fails on the fine mesh too.
         bad = (np.asarray(sol.x0)[:, 0] == 1.0) & ((np.asarray(sol.tf) < 100) | verify.fails_fine)
-        b = bad.shape[0]
-        return types.SimpleNamespace(defect=np.where(bad, 1e-3, 1e-6), landing_error=np.zeros(b),
-                                     cost_rel_gap=np.zeros(b), passed=~bad)
+        zeros = np.zeros(bad.shape[0])
+        return landing_jax.Verification(
+            defect=np.where(bad, 1e-3, 1e-6), costate_defect=zeros, landing_error=zeros,
+            initial_error=zeros, transversality=zeros, hamiltonian=zeros, cost_rel_gap=zeros,
+            passed=~bad)
 
     verify.fails_fine = False
-    monkeypatch.setattr(landing_jax, "solve", solve)
-    monkeypatch.setattr(landing_jax, "verify", verify)
+    monkeypatch.setattr(landing_jax.pipeline, "solve", solve)
+    monkeypatch.setattr(landing_jax.validation, "verify", verify)
     return calls, verify
 
 
@@ -74,3 +74,16 @@ def test_a_path_failing_verification_twice_is_saved_as_a_failure(fakes, tmp_path
     assert "verification" in str(out["reason"][1])
     assert np.isnan(out["tf"][1]) and np.isnan(out["x"][1]).all()
     assert np.isfinite(out["tf"][[0, 2]]).all()
+
+
+def test_solve_verified_reports_which_rows_were_refined(fakes):
+    calls, _ = fakes
+    x0 = np.zeros((3, 12))
+    x0[1, 0] = 1.0
+    result = landing_jax.solve_verified(x0, batch_size=2)
+    # Chunks of 2 rows (the last one padded), then the one unverified row on the fine mesh.
+    assert [(c.shape[0], n) for c, n in calls] == [(2, 81), (2, 81), (1, 161)]
+    np.testing.assert_array_equal(result.refined, [False, True, False])
+    assert result.verification.passed.all()
+    np.testing.assert_array_equal(result.verification.defect, [1e-6, 1e-6, 1e-6])
+    np.testing.assert_array_equal(result.solution.tf, [81.0, 161.0, 81.0])

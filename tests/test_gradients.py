@@ -16,8 +16,7 @@ from helpers import reference_guess, uniform_mesh
 
 from landing_jax.bvp import CollocationSolver, implicit_solution
 from landing_jax.models import Quadrotor
-from landing_jax.ocp import LandingArgs, PontryaginBVP
-from landing_jax.pipeline import default_pipeline
+from landing_jax.ocp import LandingArgs, PontryaginBVP, path_cost
 
 INDEX, N_NODES = 17, 101
 COMPONENTS = [0, 2, 4, 6, 8, 10]  # x, z, v_y, phi, psi, q
@@ -38,7 +37,6 @@ def problem(reference):
     # The same fixed mesh for every solve, so that the discrete solution is smooth in x0.
     solver = CollocationSolver(tol=1e-3, max_mesh_refinements=0, newton_tol_factor=1e-6)
     tau = uniform_mesh(batch, N_NODES)
-    quadrature = default_pipeline(tf_predictor="linear")  # only for its cost quadrature
     weights = jnp.asarray(np.random.default_rng(0).normal(size=(N_NODES, 24)))
 
     def functionals(x0s, mass, inertia):
@@ -49,7 +47,7 @@ def problem(reference):
                                                    jnp.full((batch, 1), tf[0]), args)))
         ys, ps = jax.vmap(implicit_solution, in_axes=(None, 0, 0, 0, 0))(bvp, tau, sol.y, sol.p, args)
         fs = jax.vmap(jax.vmap(bvp.rhs, in_axes=(0, 0, None, None)))(tau, ys, ps, args)
-        cost = jax.vmap(quadrature._cost, in_axes=(None, 0, 0, 0, 0))(bvp, tau, ys, fs, ps[:, 0])
+        cost = jax.vmap(path_cost, in_axes=(None, 0, 0, 0, 0))(bvp.pmp, tau, ys, fs, ps[:, 0])
         mixed = cost + ps[:, 0] + jnp.sum(weights * ys, axis=(1, 2))
         return jnp.stack([cost, mixed]), sol
 

@@ -92,6 +92,8 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
 
 
 from ._sharding import batch_mesh, solve_sharded  # noqa: E402
+from ._verified import VerifiedLanding, refine_unverified, solve_chunked, solve_verified  # noqa: E402
 
-__all__ = ["LandingPipeline", "LandingSolution", "batch_mesh", "bucket_size", "default_pipeline",
-           "solve", "solve_sharded"]
+__all__ = ["LandingPipeline", "LandingSolution", "VerifiedLanding", "batch_mesh", "bucket_size",
+           "default_pipeline", "refine_unverified", "solve", "solve_chunked", "solve_sharded",
+           "solve_verified"]

@@ -27,15 +27,12 @@ from ..continuation._algorithms import require_positive_final_time
 from ..continuation import AdaptiveMarch, adaptive_march, geometric_schedule, space_march, uniform_schedule
 from ..models import Quadrotor
 from ..models.quadrotor import in_initial_set
-from ..ocp import LandingArgs, PontryaginBVP
+from ..ocp import LandingArgs, PontryaginBVP, cost_to_go, path_cost
 from ..tf_predictor import AbstractTfPredictor, ConstantTfPredictor
 from ._solution import LandingSolution
 
 #: |theta| above this is refused: the Euler-angle kinematics is singular at pi/2.
 MAX_PITCH = 1.4
-
-_GAUSS_NODES = jnp.array([-0.7745966692414834, 0.0, 0.7745966692414834])
-_GAUSS_WEIGHTS = jnp.array([5.0, 8.0, 5.0]) / 9.0
 
 
 class LandingPipeline(eqx.Module):
@@ -211,37 +208,12 @@ class LandingPipeline(eqx.Module):
     def _summarise(self, bvp, tau, y, p, f, status, s):
         """Per-path strict status, t_f, cost, samples of y and V at scaled times s."""
         tf = p[:, 0]
-        cost = jax.vmap(self._cost, in_axes=(None, 0, 0, 0, 0))(bvp, tau, y, f, tf)
+        cost = jax.vmap(path_cost, in_axes=(None, 0, 0, 0, 0))(bvp.pmp, tau, y, f, tf)
         ys = jax.vmap(lambda t, y_, f_: hermite_evaluate(t, y_, f_, s)[0])(tau, y, f)
-        ctg = jax.vmap(self._cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(bvp, tau, y, f, tf, s)
+        ctg = jax.vmap(cost_to_go, in_axes=(None, 0, 0, 0, 0, None))(bvp.pmp, tau, y, f, tf, s)
         finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(ys), axis=(1, 2))
         status = jnp.where((status == Status.SUCCESS) & ~finite, Status.NONFINITE, status)
         return dict(status=status.astype(jnp.int32), tf=tf, cost=cost, ys=ys, ctg=ctg)
-
-    # ---- quadrature of the running cost on the solution's interpolant ------------------------
-    def _running_cost(self, pmp, y):
-        x, lam = y[:12], y[12:]
-        return pmp.ocp.running_cost(x, pmp.optimal_control(x, lam))
-
-    def _integral(self, pmp, tau, y, f, a, b):
-        """int_a^b L dtau by 3-point Gauss-Legendre on the cubic interpolant, for a, b (M,)."""
-        mid, half = 0.5 * (a + b), 0.5 * (b - a)
-        nodes = mid[:, None] + half[:, None] * _GAUSS_NODES.astype(tau.dtype)
-        values = hermite_evaluate(tau, y, f, nodes.ravel())[0]
-        l = jax.vmap(lambda z: self._running_cost(pmp, z))(values).reshape(nodes.shape)
-        return half * (l @ _GAUSS_WEIGHTS.astype(tau.dtype))
-
-    def _cost(self, bvp, tau, y, f, tf):
-        """Return the cost t_f * int_0^1 L dtau (Gauss on each mesh interval)."""
-        return tf * jnp.sum(self._integral(bvp.pmp, tau, y, f, tau[:-1], tau[1:]))
-
-    def _cost_to_go(self, bvp, tau, y, f, tf, s):
-        """Return V at the scaled times s (M,): t_f * int_s^1 L dtau."""
-        pieces = self._integral(bvp.pmp, tau, y, f, tau[:-1], tau[1:])
-        after = jnp.concatenate([jnp.cumsum(pieces[::-1])[::-1], jnp.zeros(1, tau.dtype)])
-        i = jnp.clip(jnp.searchsorted(tau, s, side="right") - 1, 0, tau.shape[0] - 2)
-        head = self._integral(bvp.pmp, tau, y, f, s, tau[i + 1])
-        return tf * (head + after[i + 1])
 
 
 def _as_dtype(tree, dtype):
