@@ -33,6 +33,11 @@ def _load_x0(path: str) -> np.ndarray:
 VERIFY_KEYS = ("defect", "landing_error", "cost_rel_gap", "passed")
 
 
+def _solver_options(args) -> dict:
+    return {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
+            "tf_predictor": args.tf_predictor, "yaw_wrap": args.yaw_wrap}
+
+
 def _cmd_solve(args) -> int:
     import jax
 
@@ -46,8 +51,7 @@ def _cmd_solve(args) -> int:
         if args.random < 1:
             raise UsageError("--random needs N >= 1")
         x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.random))
-    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
-               "tf_predictor": args.tf_predictor}
+    options = _solver_options(args)
     from ._status import status_messages
     from .pipeline import solve_chunked, solve_verified
 
@@ -92,8 +96,7 @@ def _cmd_solve(args) -> int:
 def _cmd_dataset(args) -> int:
     from .data import export_pairs, generate_dataset
 
-    options = {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
-               "tf_predictor": args.tf_predictor}
+    options = _solver_options(args)
     out = generate_dataset(args.out, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
                            progress=not args.no_progress, solve_kwargs=options)
     pairs = export_pairs(out)
@@ -144,6 +147,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         p.add_argument("--tf-predictor", default="default",
                        help="'default' (shipped network), 'linear' (least-squares fit) or a saved file")
+        p.add_argument("--yaw-wrap", default="all", choices=("none", "predictor", "all"),
+                       help="candidate homotopies that also get a copy marching the other way "
+                            "round in yaw (default: all)")
 
     p = sub.add_parser("solve", help="solve landings from given or random initial states")
     p.add_argument("--x0", help=".npy file holding (B, 12) or (12,) initial states")

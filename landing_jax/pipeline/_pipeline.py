@@ -42,6 +42,13 @@ class LandingPipeline(eqx.Module):
     - `model`: the quadrotor.
     - `tf_predictor`: predicts t_f from x0 (a candidate marching time and the free-time guess).
     - `march_times`: fixed candidate marching final times, besides the predictor's own value.
+    - `yaw_wrap`: which of those candidates also get a yaw-wrapped copy ("all", the default;
+      "predictor"; or "none"). The yaw angle is periodic and free at t_f, so x0 with
+      psi0 - 2 pi sign(psi0) is the same landing problem, but marching to it from the origin
+      turns the homotopy the other way round in yaw and often reaches the other yaw-turn
+      branch: without the copies, 4 of 30 states (all with psi0 near +-pi) ended 0.3-1.0%
+      above a direct method's optimum. A copy's solution is shifted back by 2 pi in psi, and
+      the cheapest verified candidate is kept as for any other. Each copy adds B rows.
     - `n_steps`, `schedule`: marching steps and "geometric" (from `march_start`), "uniform"
       (the paper's) or "adaptive" (per-path step control, at most 2 `n_steps` trials).
     - `n_nodes`: mesh nodes; `tol`: collocation tolerance of the final free-time solve;
@@ -59,6 +66,7 @@ class LandingPipeline(eqx.Module):
     tf_predictor: AbstractTfPredictor
     march_times: tuple[float, ...] = eqx.field(static=True, default=(24.0,))
     use_predictor_candidate: bool = eqx.field(static=True, default=True)
+    yaw_wrap: str = eqx.field(static=True, default="all")
     n_steps: int = eqx.field(static=True, default=30)
     schedule: str = eqx.field(static=True, default="adaptive")
     march_start: float = eqx.field(static=True, default=1e-3)
@@ -71,9 +79,22 @@ class LandingPipeline(eqx.Module):
     n_times: int = eqx.field(static=True, default=100)
     refine_fraction: float = eqx.field(static=True, default=0.125)
 
+    def __check_init__(self):
+        if self.yaw_wrap not in ("none", "predictor", "all"):
+            raise ValueError(f"yaw_wrap must be 'none', 'predictor' or 'all', got {self.yaw_wrap!r}")
+
+    def _wrapped(self) -> tuple[bool, ...]:
+        """Per t_f candidate (march_times, then the predictor's): whether it gets a wrapped copy."""
+        wrap = {"none": False, "all": True, "predictor": False}[self.yaw_wrap]
+        flags = [wrap] * len(self.march_times)
+        if self.use_predictor_candidate:
+            flags.append(self.yaw_wrap != "none")
+        return tuple(flags)
+
     @property
     def n_candidates(self) -> int:
-        return len(self.march_times) + int(self.use_predictor_candidate)
+        flags = self._wrapped()
+        return len(flags) + sum(flags)
 
     def _schedule(self):
         if self.schedule == "geometric":
@@ -110,10 +131,18 @@ class LandingPipeline(eqx.Module):
         times = [jnp.full(batch, t, dtype) for t in self.march_times]
         if self.use_predictor_candidate:
             times.append(tf_pred)
+        # Yaw-wrapped copies: march to psi0 - 2 pi sign(psi0), the same state, the other way round.
+        wrap_shift = jnp.where(safe_x0[:, 8] >= 0, -2 * jnp.pi, 2 * jnp.pi).astype(dtype)
+        shifts = [jnp.zeros(batch, dtype)] * len(times)
+        wrapped = [t for t, flag in zip(times, self._wrapped()) if flag]
+        times, shifts = times + wrapped, shifts + [wrap_shift] * len(wrapped)
         n_cand = len(times)
         cand_tf = jnp.concatenate(times)  # (C B,), candidate-major
+        cand_shift = jnp.concatenate(shifts)
         cand_x0 = jnp.tile(safe_x0, (n_cand, 1))
         cand_valid = jnp.tile(valid, n_cand)
+        # The problems the homotopies solve; their solutions are shifted back in psi below.
+        march_x0 = cand_x0.at[:, 8].add(cand_shift)
 
         fixed = PontryaginBVP(this.model, free_time=False)
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
@@ -124,15 +153,15 @@ class LandingPipeline(eqx.Module):
         final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
 
         if self.schedule == "adaptive":
-            march = adaptive_march(march_solver, fixed, cand_x0, cand_tf, self.n_nodes,
+            march = adaptive_march(march_solver, fixed, march_x0, cand_tf, self.n_nodes,
                                    AdaptiveMarch(start=self.march_start, max_trials=2 * self.n_steps),
                                    active=cand_valid)
         else:
-            march = space_march(march_solver, fixed, cand_x0, cand_tf, self._schedule(),
+            march = space_march(march_solver, fixed, march_x0, cand_tf, self._schedule(),
                                 self.n_nodes, active=cand_valid)
         guess = march.solution
         sol = final_solver.solve(free, guess.tau, guess.y, cand_tf[:, None],
-                                 LandingArgs(cand_x0, cand_tf), active=march.reached)
+                                 LandingArgs(march_x0, cand_tf), active=march.reached)
         sol = require_positive_final_time(sol)
         status = jnp.where(march.reached, sol.status, Status.CONTINUATION_FAILED)
 
@@ -145,7 +174,7 @@ class LandingPipeline(eqx.Module):
         fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(
             sol.tau[idx], sol.y[idx], sol.f[idx], fine_tau
         )
-        sub_args = LandingArgs(cand_x0[idx], cand_tf[idx])
+        sub_args = LandingArgs(march_x0[idx], cand_tf[idx])
         fine = final_solver.solve(free, fine_tau, fine_y, sol.p[idx], sub_args, active=needs[idx])
         fine = require_positive_final_time(fine)
         better = needs[idx] & fine.success
@@ -160,6 +189,10 @@ class LandingPipeline(eqx.Module):
         status = rows(status, fine.status)
         error = rows(sol.error, fine.error)
         iterations = sol.iterations.at[idx].add(jnp.where(better, fine.iterations, 0))
+
+        # Back to the problem from x0: the dynamics and the terminal set are 2 pi-periodic in
+        # psi, so the shifted path solves it exactly (f is unchanged).
+        y = y.at[:, :, 8].add(-cand_shift[:, None])
 
         s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
         y, p, f = _differentiable(free_d, tau, y, p, LandingArgs(cand_x0_d, cand_tf),

@@ -26,7 +26,8 @@ class LandingSolution(eqx.Module):
       the shipped defaults were built on); rows outside it are still solved, and flagged.
     - `error` (B,): the collocation error estimate; `iterations` (B,): Newton iterations in all
       solves; `homotopy_steps` (B,): continuation steps used; `candidate` (B,): which candidate
-      homotopy gave the kept extremal.
+      homotopy gave the kept extremal (the order of `LandingPipeline`'s march_times, the
+      predictor's t_f, then the yaw-wrapped copies).
     """
 
     x0: Float[Array, "B 12"]
