@@ -33,9 +33,33 @@ def jax_cache_dir() -> Path:
     return _JAX_CACHE
 
 
+def _group(item) -> str:
+    """The pytest-xdist group of a test (`--dist loadgroup`): one worker runs a whole group.
+
+    The notebooks solve with the programs tests/test_pipeline.py compiles, so they share its
+    group and run after it, loading those programs from the compilation cache instead of
+    compiling them at the same time on the other worker. The sharded test compiles its own
+    program in a subprocess, so it goes to the other worker; every other module is a group of
+    its own (its module-scoped fixtures are then computed once)."""
+    if item.path.name == "test_pipeline.py" and "sharded" in item.name:
+        return "sharded"
+    if item.path.name in ("test_pipeline.py", "test_notebooks.py"):
+        return "pipeline"
+    return item.path.name
+
+
+#: Groups that start first (the longest); the rest follow in file order.
+_FIRST_GROUPS = {"pipeline": 0, "sharded": 1, "test_gradients.py": 2, "test_solver.py": 3}
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    """Run the notebook tests last, when the compilation cache holds the other tests' programs."""
-    items.sort(key=lambda item: item.nodeid.startswith("tests/test_notebooks.py"))
+    """Group the tests for pytest-xdist and order them: the longest groups first, and in the
+    pipeline group the notebooks last (when the cache holds the pipeline's programs)."""
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    items.sort(key=lambda item: (_FIRST_GROUPS.get(_group(item), len(_FIRST_GROUPS)),
+                                 item.path.name == "test_notebooks.py"))
 
 
 #: Independent SciPy solutions of the quadrotor landing problem (see the README beside it).

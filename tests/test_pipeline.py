@@ -1,8 +1,9 @@
 """The whole pipeline, `landing_jax.solve`, and the command line, on one small batch.
 
-One batch mixes two reference states with a NaN row and a singular-attitude row: the bad rows
-fail alone with their reason, the good rows are solved, strictly checked, and at least as cheap
-as the independent references. The CLI test reuses the same compiled program (same options)."""
+One batch mixes a reference state and a state whose cheapest extremal only a yaw-wrapped
+homotopy reaches with a NaN row and a singular-attitude row: the bad rows fail alone with their
+reason, the good rows are solved, strictly checked, and at least as cheap as independent
+references (the SciPy indirect solutions, a direct method). The CLI test reuses the same compiled program (same options)."""
 
 import os
 import subprocess
@@ -19,13 +20,23 @@ from landing_jax import Status
 from landing_jax.cli import main
 
 OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default")
-REFERENCE_ROWS = [3, 11]  # moderate altitudes, t_f* about 17 and 20 s
+REFERENCE_ROW = 3  # moderate altitude, t_f* about 17 s
+#: A state of S0 (sample 24 of `sample_initial_states(jax.random.key(2024), 1000)`) with psi0
+#: near -pi. Marching straight to it reaches the extremal that turns +3.32 rad in yaw (cost
+#: 24.43157); marching to the same state wrapped to psi0 + 2 pi reaches the one turning -3.37 rad
+#: (cost 24.35247), which is also the cheapest of 7 direct-method solves (CasADi + IPOPT,
+#: N = 100, `experiments/compare_direct.py`): both costs are independent direct-method values.
+YAW_STATE = np.array([-9.662066822853745, 0.9139119327967204, 39.9328360685058,
+                      -0.02296307124113728, 0.24342949672537095, -0.14973291509782438,
+                      0.16938040589016246, 0.25725707854903845, -2.834457984598066, 0.0, 0.0, 0.0])
+YAW_DIRECT_COST, YAW_STRAIGHT_COST = 24.352472, 24.431568
 
 
 @pytest.fixture(scope="module")
 def batch(reference):
     x0 = np.zeros((4, 12))
-    x0[:2] = reference["x0"][REFERENCE_ROWS]
+    x0[0] = reference["x0"][REFERENCE_ROW]
+    x0[1] = YAW_STATE
     x0[2] = reference["x0"][0]
     x0[2, 4] = np.nan
     x0[3] = reference["x0"][1]
@@ -57,12 +68,22 @@ def test_states_outside_the_initial_set_are_flagged(solution):
 def test_good_rows_are_solved_and_no_costlier_than_the_references(solution, reference):
     success = np.asarray(solution.success)
     assert success[:2].all(), solution.reasons[:2]
-    cost, tf = np.asarray(solution.cost)[:2], np.asarray(solution.tf)[:2]
-    ref_cost, ref_tf = reference["cost"][REFERENCE_ROWS], reference["tf"][REFERENCE_ROWS]
-    assert np.all(cost <= ref_cost * (1 + 2e-3)), (cost, ref_cost)
-    # Where the extremal is the reference's, t_f agrees to the references' accuracy.
-    same = np.abs(cost - ref_cost) < 2e-3 * ref_cost
-    np.testing.assert_allclose(tf[same], ref_tf[same], rtol=5e-3)
+    cost, tf = float(solution.cost[0]), float(solution.tf[0])
+    ref_cost, ref_tf = reference["cost"][REFERENCE_ROW], reference["tf"][REFERENCE_ROW]
+    assert cost <= ref_cost * (1 + 2e-3), (cost, ref_cost)
+    if abs(cost - ref_cost) < 2e-3 * ref_cost:  # the reference's extremal: t_f agrees too
+        np.testing.assert_allclose(tf, ref_tf, rtol=5e-3)
+
+
+def test_a_yaw_wrapped_homotopy_reaches_the_cheaper_yaw_branch(solution):
+    assert bool(solution.success[1]), solution.reasons[1]
+    # Candidates: t_f = 24, the t_f network's, then their yaw-wrapped copies.
+    assert int(solution.candidate[1]) in (2, 3)
+    cost = float(solution.cost[1])
+    assert cost <= YAW_DIRECT_COST * (1 + 1e-5) and cost < YAW_STRAIGHT_COST * (1 - 2e-3)
+    x = np.asarray(solution.x[1])
+    np.testing.assert_allclose(x[0], YAW_STATE, atol=1e-9)  # shifted back to the given psi0
+    assert -3.5 < x[-1, 8] - x[0, 8] < -3.2  # the branch turning -3.37 rad
 
 
 def test_returned_paths_satisfy_the_boundary_conditions_and_value_identities(solution, batch):
