@@ -39,8 +39,9 @@ def _group(item) -> str:
     The notebooks solve with the programs tests/test_pipeline.py compiles, so they share its
     group and run after it, loading those programs from the compilation cache instead of
     compiling them at the same time on the other worker. The sharded test compiles its own
-    program in a subprocess, so it goes to the other worker; every other module is a group of
-    its own (its module-scoped fixtures are then computed once)."""
+    program in a subprocess, so it goes to the other worker, late enough that the pipeline
+    fixture it compares with is in the cache by then; every other module is a group of its
+    own (its module-scoped fixtures are then computed once)."""
     if item.path.name == "test_pipeline.py" and "sharded" in item.name:
         return "sharded"
     if item.path.name in ("test_pipeline.py", "test_notebooks.py"):
@@ -48,8 +49,9 @@ def _group(item) -> str:
     return item.path.name
 
 
-#: Groups that start first (the longest); the rest follow in file order.
-_FIRST_GROUPS = {"pipeline": 0, "sharded": 1, "test_gradients.py": 2, "test_solver.py": 3}
+#: Groups that start first (the longest; "sharded" after two others, see `_group`); the rest
+#: follow in file order.
+_FIRST_GROUPS = {"pipeline": 0, "test_gradients.py": 1, "test_solver.py": 2, "sharded": 3}
 
 
 @pytest.hookimpl(tryfirst=True)
