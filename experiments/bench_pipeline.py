@@ -33,6 +33,8 @@ def main(argv=None):
     parser.add_argument("--schedule", default=None, help="geometric|uniform|adaptive (default: shipped)")
     parser.add_argument("--march-max-iterations", type=int, default=None)
     parser.add_argument("--march-max-jacobians", type=int, default=None)
+    parser.add_argument("--yaw-wrap", default=None, choices=["none", "predictor", "all"],
+                        help="yaw-wrapped candidate copies (default: shipped, 'all')")
     parser.add_argument("--dtype", default="float64", choices=["float64", "float32"],
                         help="precision of the landing_jax solve (float32 for GPU throughput)")
     parser.add_argument("--out", default="results/bench_pipeline.json")
@@ -40,7 +42,7 @@ def main(argv=None):
 
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.batch)).astype(args.dtype)
     options = dict(n_steps=args.n_steps)
-    for key in ("schedule", "march_max_iterations", "march_max_jacobians"):
+    for key in ("schedule", "march_max_iterations", "march_max_jacobians", "yaw_wrap"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
     t0 = time.perf_counter()
