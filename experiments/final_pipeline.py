@@ -40,7 +40,7 @@ def main(argv=None):
     for start in range(0, args.n, args.batch):
         chunk = x0[start : start + args.batch]
         n = chunk.shape[0]
-        padded = np.concatenate([chunk, np.repeat(chunk[-1:], args.batch - n, 0)]) if n < args.batch else chunk
+        padded = landing_jax.pipeline.pad_rows(chunk, args.batch)
         t0 = time.perf_counter()
         sol = landing_jax.solve(padded)
         jax.block_until_ready(sol.tf)

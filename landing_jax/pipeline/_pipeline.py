@@ -85,8 +85,7 @@ class LandingPipeline(eqx.Module):
 
     def _wrapped(self) -> tuple[bool, ...]:
         """Per t_f candidate (march_times, then the predictor's): whether it gets a wrapped copy."""
-        wrap = {"none": False, "all": True, "predictor": False}[self.yaw_wrap]
-        flags = [wrap] * len(self.march_times)
+        flags = [self.yaw_wrap == "all"] * len(self.march_times)
         if self.use_predictor_candidate:
             flags.append(self.yaw_wrap != "none")
         return tuple(flags)

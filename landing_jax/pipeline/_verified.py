@@ -54,7 +54,7 @@ def solve_chunked(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
     from tqdm.auto import tqdm
 
     from .. import pipeline as _pipeline  # looked up at call time, so tests can substitute it
-    from . import _resolve_pipeline, _validated_x0
+    from . import _resolve_pipeline, _validated_x0, pad_rows
 
     x0 = np.asarray(_validated_x0(x0))
     pipeline = _resolve_pipeline(pipeline, options)
@@ -63,8 +63,8 @@ def solve_chunked(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
                       disable=not progress):
         chunk = x0[start : start + batch_size]
         n = chunk.shape[0]
-        if n < batch_size and x0.shape[0] > batch_size:
-            chunk = np.concatenate([chunk, np.repeat(chunk[-1:], batch_size - n, 0)])
+        if x0.shape[0] > batch_size:
+            chunk = pad_rows(chunk, batch_size)
         parts.append({k: v[:n] for k, v in _fields(_pipeline.solve(chunk, pipeline)).items()})
     return _rebuild(LandingSolution, {k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
 
