@@ -18,6 +18,14 @@ from .._linalg import spd_solve
 from ._problem import AbstractOptimalControlProblem
 
 
+def _traced_once(method):
+    """Wrap a per-point method in `eqx.filter_jit`, so that its jaxpr is traced once per
+    signature and reused (with its derivatives and batched forms, which JAX memoises per
+    jaxpr) wherever the solvers call it: a pipeline calls these functions hundreds of times
+    while it is traced, and without this, tracing took longer than XLA's compilation."""
+    return eqx.filter_jit(method)
+
+
 def _null_space_basis(jacobian: np.ndarray) -> np.ndarray:
     """Orthonormal basis (n, n - k) of the null space of a full-rank (k, n) matrix; each column
     is signed so that its largest entry is positive (so that e.g. lambda_psi comes out as +lambda_psi)."""
@@ -55,6 +63,7 @@ class PontryaginSystem(eqx.Module):
         """Return H(x, lambda, u) = L(x, u) + lambda . f(x, u) (a scalar)."""
         return self.ocp.running_cost(x, u) + jnp.dot(lam, self.ocp.dynamics(x, u))
 
+    @_traced_once
     def optimal_control(self, x: Float[Array, " n"], lam: Float[Array, " n"]) -> Float[Array, " m"]:
         """Return u*(x, lambda) = argmin_u H(x, lambda, u), shape (m,)."""
         u_ref = self.ocp.reference_control(x)
@@ -67,6 +76,7 @@ class PontryaginSystem(eqx.Module):
         sol = optx.root_find(lambda u, _: grad_u(x, lam, u), solver, u_ref, throw=False)
         return sol.value
 
+    @_traced_once
     def optimal_hamiltonian(self, x: Float[Array, " n"], lam: Float[Array, " n"]) -> Float[Array, ""]:
         """Return H(x, lambda, u*(x, lambda))."""
         return self.hamiltonian(x, lam, self.optimal_control(x, lam))
@@ -75,6 +85,7 @@ class PontryaginSystem(eqx.Module):
         """Return lambda' = -dH/dx (x, lambda, u), shape (n,)."""
         return -jax.grad(self.hamiltonian, argnums=0)(x, lam, u)
 
+    @_traced_once
     def canonical_rhs(self, y: Float[Array, " 2n"]) -> Float[Array, " 2n"]:
         """Return y' = (f(x, u*), -dH/dx(x, lambda, u*)) for y = (x, lambda), in original time."""
         n = self.n_state
@@ -82,6 +93,7 @@ class PontryaginSystem(eqx.Module):
         u = self.optimal_control(x, lam)
         return jnp.concatenate([self.ocp.dynamics(x, u), self.costate_rhs(x, lam, u)])
 
+    @_traced_once
     def canonical_jacobian(self, y: Float[Array, " 2n"]) -> Float[Array, "2n 2n"]:
         """Return d(canonical_rhs)/dy, shape (2n, 2n), from second derivatives of H.
 
@@ -117,6 +129,7 @@ class PontryaginSystem(eqx.Module):
         correction = g_x.T @ spd_solve(g_x @ g_x.T, g_x @ basis)
         return (basis - correction).T @ lam
 
+    @_traced_once
     def terminal_conditions(self, x: Float[Array, " n"], lam: Float[Array, " n"]) -> Float[Array, " n"]:
         """Return (g(x), N(x)^T lambda), shape (n,): the terminal set and transversality."""
         return jnp.concatenate([self.ocp.terminal_constraint(x), self.transversality(x, lam)])
