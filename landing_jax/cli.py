@@ -1,6 +1,7 @@
 """Command line: `python -m landing_jax {solve,dataset,train-tf} ...` (`--help` on each)."""
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -184,8 +185,39 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def compilation_cache_dir(environ=os.environ) -> Path | None:
+    """Return where the CLI keeps compiled programs between runs, or None for no cache.
+
+    Every CLI call is a fresh process, and the pipeline takes minutes to compile on CPU, so the
+    CLI turns on JAX's persistent compilation cache: in $LANDING_JAX_CACHE_DIR, by default
+    $XDG_CACHE_HOME/landing_jax (~/.cache/landing_jax); LANDING_JAX_CACHE_DIR="" turns it off,
+    and a cache the user configured through JAX_COMPILATION_CACHE_DIR is left alone (None).
+    """
+    if environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    path = environ.get("LANDING_JAX_CACHE_DIR")
+    if path is None:
+        path = Path(environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "landing_jax"
+    return Path(path) if str(path) else None
+
+
+def _enable_compilation_cache() -> None:
+    path = compilation_cache_dir()
+    if path is None:
+        return
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:  # an unwritable cache location only costs compile time
+        print(f"warning: no compilation cache ({e})", file=sys.stderr)
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(path))
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    _enable_compilation_cache()
     try:
         return args.run(args)
     except UsageError as e:

@@ -25,6 +25,9 @@ if not os.environ.get("LANDING_JAX_TEST_CACHE"):
     atexit.register(shutil.rmtree, _created, ignore_errors=True)
 _JAX_CACHE = Path(os.environ["LANDING_JAX_TEST_CACHE"])
 jax.config.update("jax_compilation_cache_dir", str(_JAX_CACHE))
+# Subprocesses (the CLI, the sharded solve, a killed dataset run) use it too, and the CLI's own
+# default cache (~/.cache/landing_jax) stays out of the way of the tests.
+os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_JAX_CACHE)
 
 
 @pytest.fixture(scope="session")

@@ -87,3 +87,18 @@ def test_solve_verified_reports_which_rows_were_refined(fakes):
     assert result.verification.passed.all()
     np.testing.assert_array_equal(result.verification.defect, [1e-6, 1e-6, 1e-6])
     np.testing.assert_array_equal(result.solution.tf, [81.0, 161.0, 81.0])
+
+
+def test_the_cli_keeps_compiled_programs_between_runs_unless_told_otherwise(tmp_path):
+    # Each CLI call is a fresh process that would otherwise compile the pipeline again.
+    from pathlib import Path
+
+    from landing_jax.cli import compilation_cache_dir
+
+    assert compilation_cache_dir({}) == Path.home() / ".cache" / "landing_jax"
+    assert compilation_cache_dir({"XDG_CACHE_HOME": str(tmp_path)}) == tmp_path / "landing_jax"
+    assert compilation_cache_dir({"LANDING_JAX_CACHE_DIR": str(tmp_path / "c")}) == tmp_path / "c"
+    assert compilation_cache_dir({"LANDING_JAX_CACHE_DIR": ""}) is None
+    # a cache the user configured for JAX is left as it is
+    assert compilation_cache_dir({"JAX_COMPILATION_CACHE_DIR": str(tmp_path),
+                                  "LANDING_JAX_CACHE_DIR": str(tmp_path / "c")}) is None
