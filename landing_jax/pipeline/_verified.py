@@ -18,6 +18,11 @@ from .._status import Status
 from ._pipeline import LandingPipeline
 from ._solution import LandingSolution
 
+#: Rows per compiled chunk. The shipped pipeline's program needs 25.6 MB per row (four
+#: candidates, 81 nodes; experiments/memory_scaling.py): 3.2 GB at 128 rows, which with the
+#: process itself (about 3 GB including compilation) keeps a batch of any size within 8 GB.
+DEFAULT_BATCH_SIZE = 128
+
 #: LandingSolution fields that hold NaN on a failed row.
 PATH_FIELDS = ("tf", "cost", "t", "x", "lam", "u", "thrust", "cost_to_go")
 
@@ -47,7 +52,7 @@ def _rebuild(cls, module_or_fields):
 
 
 def solve_chunked(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
-                  batch_size: int = 256, progress: bool = False, **options) -> LandingSolution:
+                  batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, **options) -> LandingSolution:
     """Return the `LandingSolution` of x0 (B, 12) as NumPy arrays, solved `batch_size` rows at
     a time (the last chunk is padded, so that every chunk reuses one compiled program).
     `pipeline` / `options` are those of `landing_jax.solve`; `progress` shows a progress bar."""
@@ -70,7 +75,7 @@ def solve_chunked(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
 
 
 def refine_unverified(solution: LandingSolution, verification, pipeline: LandingPipeline | None = None,
-                      *, batch_size: int = 256, progress: bool = False, **options) -> VerifiedLanding:
+                      *, batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, **options) -> VerifiedLanding:
     """Re-solve on a mesh of 2N - 1 nodes (N = the pipeline's `n_nodes`) every success of
     `solution` that failed `verification`, verify the new solutions, and return the merged
     `VerifiedLanding`: rows that pass take the new solution, rows that fail again become
@@ -105,7 +110,7 @@ def refine_unverified(solution: LandingSolution, verification, pipeline: Landing
 
 
 def solve_verified(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
-                   batch_size: int = 256, progress: bool = False, **options) -> VerifiedLanding:
+                   batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, **options) -> VerifiedLanding:
     """Solve x0 of shape (12,) or (B, 12), verify every success independently, and re-solve on
     a twice finer mesh the successes that fail (`refine_unverified`). Returns a
     `VerifiedLanding` whose successes all passed `landing_jax.verify`."""
