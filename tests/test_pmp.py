@@ -226,3 +226,35 @@ def test_hovering_at_the_origin_with_zero_costate_is_an_equilibrium():
         return pmp.canonical_rhs(jnp.zeros(2 * pmp.n_state))
 
     np.testing.assert_array_equal(hover_rhs(pmp), 0.0)  # hovering at the origin is an equilibrium
+
+
+class _CountingLQ(LQLanding):
+    """LQLanding that counts how often its dynamics is traced (run as Python)."""
+
+    def dynamics(self, x, u):
+        _DYNAMICS_CALLS.append(1)
+        return u
+
+
+_DYNAMICS_CALLS = []
+
+
+def test_the_canonical_system_is_traced_once_per_signature_not_once_per_use():
+    # The solvers call these per-point functions under many vmaps, jvps and loop bodies; tracing
+    # the Python each time made tracing a pipeline take longer than compiling it.
+    pmp = PontryaginSystem(_CountingLQ(dim=2, n_constrained=1))
+    y = jnp.ones(4)
+
+    def uses(n):
+        ys = jnp.ones((n, 4))
+        jax.make_jaxpr(jax.vmap(pmp.canonical_rhs))(ys)
+        jax.make_jaxpr(jax.vmap(jax.jacfwd(pmp.canonical_rhs)))(ys)
+        jax.make_jaxpr(lambda a: jax.lax.fori_loop(0, 2, lambda i, b: pmp.canonical_rhs(b), a))(y)
+
+    uses(5)
+    first = len(_DYNAMICS_CALLS)
+    assert first > 0
+    uses(7)  # other batch sizes and the same transformations: no new trace of the model
+    assert len(_DYNAMICS_CALLS) == first
+    jax.make_jaxpr(pmp.canonical_rhs)(jnp.ones(4, jnp.float32))  # a new signature is traced
+    assert len(_DYNAMICS_CALLS) > first
