@@ -23,7 +23,10 @@ run does not assume: by default it uses what exists, subsets of results/dataset_
 121 of them successful; `--sizes 32,64,128` counts dataset rows, failed paths are skipped). For
 the paper's setting, generate a large dataset and run
 
-    python experiments/value_feedback.py --dataset results/dataset_2000 --sizes 1000,1500,2000
+    python -m landing_jax dataset --out results/dataset_2000n --n-paths 2000 --seed 2000 \
+        --chunk-size 64 --no-progress --yaw-wrap none                  # 72 min here
+    python experiments/value_feedback.py --dataset results/dataset_2000n \
+        --sizes 1000,1500,2000 --epochs 300 --out results/value_feedback_2000   # 12 min
 
 Writes results/value_feedback/summary.csv (one row per size and loss), paths.csv (one row per
 test path, size and loss), value_feedback.png (top: p(t) of one test path, optimal vs closed
