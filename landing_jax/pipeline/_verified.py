@@ -20,7 +20,8 @@ from ._solution import LandingSolution
 
 #: Rows per compiled chunk. The shipped pipeline's program needs 25.6 MB per row (four
 #: candidates, 81 nodes; experiments/memory_scaling.py): 3.2 GB at 128 rows, which with the
-#: process itself (about 3 GB including compilation) keeps a batch of any size within 8 GB.
+#: process itself (about 1.4 GB, and 2 GB more while compiling; README.md) keeps a batch of
+#: any size within 8 GB.
 DEFAULT_BATCH_SIZE = 128
 
 #: LandingSolution fields that hold NaN on a failed row.
