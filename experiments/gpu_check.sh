@@ -9,7 +9,12 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-results}/gpu
 mkdir -p "$out"
-python -m pip install -q -e '.[test]' 'jax[cuda12]'
+export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
+# Install the CUDA build of jax only where JAX does not already see a GPU (an offline machine
+# with a CUDA jax needs no network).
+if ! python -c "import sys, jax; sys.exit(jax.default_backend() != 'gpu')" 2>/dev/null; then
+  python -m pip install -q -e '.[test]' 'jax[cuda12]'
+fi
 python -c "import jax; print(jax.devices())" | tee "$out/devices.txt"
 timeout 80 python experiments/bench_solver.py --batch 1024 --scipy-count 16 --repeats 2 \
   > "$out/bench_solver.log" 2>&1; echo "bench_solver rc=$?" | tee -a "$out/rc.txt"
