@@ -3,7 +3,8 @@
     python experiments/memory_scaling.py                       # B = 4, 8, 16 (about 10 min)
     python experiments/memory_scaling.py --batches 4,8 --yaw-wrap none
 
-Compiles (does not run) the jitted pipeline of `landing_jax.solve` for each batch size and reads
+Compiles (does not run) the computation of `landing_jax.solve`, `pipeline(x0)` under `jax.jit`
+(the pipeline's few arrays become constants instead of arguments), for each batch size and reads
 `compiled.memory_analysis()`: the arguments, outputs and temporary buffers the program needs
 at run time (XLA allocates them when it runs; on CPU that is host memory). A least-squares line
 through them gives bytes per row and a fixed part, and from those the predicted program memory

@@ -3,6 +3,8 @@ independently; a success that fails the verification is re-solved on a twice fin
 it fails again it is saved as a failure (VERIFICATION_FAILED), never as a solution. Fast: the
 pipeline's `solve` and `verify` are replaced by fakes."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -91,8 +93,6 @@ def test_solve_verified_reports_which_rows_were_refined(fakes):
 
 def test_the_cli_keeps_compiled_programs_between_runs_unless_told_otherwise(tmp_path):
     # Each CLI call is a fresh process that would otherwise compile the pipeline again.
-    from pathlib import Path
-
     from landing_jax.cli import compilation_cache_dir
 
     assert compilation_cache_dir({}) == Path.home() / ".cache" / "landing_jax"
