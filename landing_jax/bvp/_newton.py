@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, PyTree
 
+from .._compaction import compacting_while_loop, compaction_sizes
 from .._status import Status
 from .._tree import where_batch as _where
 from . import _collocation as colloc
@@ -65,6 +66,10 @@ class CollocationSolver(eqx.Module):
       `tol` (solve_bvp uses 0.05).
     - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
       step by at least this factor; otherwise it is recomputed.
+    - `compaction`, `min_compacted_batch`: once no more than these fractions of the batch are
+      still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
+      below `min_compacted_batch` are not used): an iteration costs the whole batch, and a
+      Jacobian refresh that one slow path asks for would otherwise be paid by every path.
     """
 
     tol: float = 1e-3
@@ -80,6 +85,8 @@ class CollocationSolver(eqx.Module):
     chord_contraction: float = 0.5
     sigma: float = 0.2
     backtrack: float = 0.5
+    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
+    min_compacted_batch: int = eqx.field(static=True, default=8)
 
     # ---- per-path pieces, vmapped over the batch -----------------------------------------
     def _residual(self, bvp, tau, y, p, args):
@@ -130,7 +137,7 @@ class CollocationSolver(eqx.Module):
         state = _NewtonState(y, p, res, lu, step, _sum_squares(step), refresh, done, status, zeros, zeros)
         eps = jnp.finfo(y.dtype).eps
 
-        def refresh_jacobian(s: _NewtonState) -> _NewtonState:
+        def refresh_jacobian(s: _NewtonState, tau, args) -> _NewtonState:
             need = ~s.done & s.refresh
             new_lu = self._factor(bvp, tau, s.y, s.p, args, s.res)
             ratio = jax.vmap(lambda lu: lu.min_pivot_ratio())(new_lu)
@@ -150,7 +157,7 @@ class CollocationSolver(eqx.Module):
                 ),
             )
 
-        def line_search(s: _NewtonState):
+        def line_search(s: _NewtonState, tau, args):
             """Backtrack from alpha = 1 until |J^-1 r|^2 has decreased enough (per path)."""
 
             def trial(alpha):
@@ -175,13 +182,14 @@ class CollocationSolver(eqx.Module):
                 return alpha, accepted | (pending & ok), k + 1, best
 
             placeholder = (s.y, s.p, s.res, s.step, s.cost)
-            alpha0 = jnp.ones(batch, y.dtype)
+            alpha0 = jnp.ones(s.y.shape[0], s.y.dtype)
             alpha, accepted, _, best = lax.while_loop(cond, body, (alpha0, s.done, 0, placeholder))
             return alpha, accepted, best
 
-        def iterate(s: _NewtonState) -> _NewtonState:
-            s = lax.cond(jnp.any(~s.done & s.refresh), refresh_jacobian, lambda s: s, s)
-            alpha, accepted, (y_new, p_new, res_new, step_new, cost_new) = line_search(s)
+        def iterate(carry):
+            s, tau, args = carry
+            s = lax.cond(jnp.any(~s.done & s.refresh), refresh_jacobian, lambda s, *_: s, s, tau, args)
+            alpha, accepted, (y_new, p_new, res_new, step_new, cost_new) = line_search(s, tau, args)
             live = ~s.done
             _, _, converged, finite = self._converged(bvp, tau, res_new)
             iterations = s.iterations + live
@@ -209,9 +217,14 @@ class CollocationSolver(eqx.Module):
             # changes (selecting it here would copy megabytes per path and iteration).
             new = eqx.tree_at(lambda t: t.lu, _where(live, eqx.tree_at(lambda t: t.lu, new, None), 
                               eqx.tree_at(lambda t: t.lu, s, None)), s.lu, is_leaf=lambda x: x is None)
-            return eqx.tree_at(lambda s: s.done, new, s.done | converged | ~finite | exhausted)
+            new = eqx.tree_at(lambda s: s.done, new, s.done | converged | ~finite | exhausted)
+            return new, tau, args
 
-        return lax.while_loop(lambda s: jnp.any(~s.done), iterate, state)
+        # Most paths converge in a few iterations; the last ones move to a smaller batch so that
+        # they do not keep the whole batch iterating (tau and args travel with their rows).
+        sizes = compaction_sizes(batch, self.compaction, self.min_compacted_batch)
+        state, _, _ = compacting_while_loop(lambda c: ~c[0].done, iterate, (state, tau, args), sizes)
+        return state
 
     def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
         res = self._residual(bvp, tau, y, p, args)

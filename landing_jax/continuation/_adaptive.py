@@ -1,20 +1,27 @@
 """Adaptive space marching: each path's homotopy step grows when Newton converges fast and
-shrinks when it fails, with per-path masks in one `lax.while_loop`.
+shrinks when it fails, with per-path masks in a batched `lax.while_loop`.
 
 The march is geometric in s (x_s = x_T + s (x0 - x_T)): from s, the next trial is
 min(1, s * ratio). A converged trial that took few Newton iterations multiplies the path's ratio
 by `grow` (capped at `max_ratio`); a failed one restores the last converged solution and takes
 the square root of the ratio (halving the step in log s). A path stops when it reaches s = 1,
 or fails when its ratio falls below `min_ratio` or it has used `max_trials` trials.
+
+Paths need 7 to 60 trials (median about 17), and a batched trial costs the whole batch, so the
+loop moves its last running paths into smaller batches as the others finish
+(`compacting_while_loop`, sizes `compaction` times the batch). On the 128 candidate rows of 32
+states, where one path ran all 60 trials and 3 ran more than 36, this took the march from 141 s
+to 97 s, and with the Newton loop compacted as well to 86 s, with the same paths
+(experiments/march_compaction.py).
 """
 
 import equinox as eqx
 import jax.numpy as jnp
-from jax import lax
 from jaxtyping import Array, Float
 
 from ..bvp import CollocationSolver
 from ..ocp import LandingArgs, PontryaginBVP
+from .._compaction import compacting_while_loop, compaction_sizes
 from .._tree import where_batch as _where
 from ._marching import MarchResult, initial_carry, straight_guess
 
@@ -29,6 +36,10 @@ class AdaptiveMarch(eqx.Module):
     min_ratio: float = 1.01
     fast_iterations: int = 4
     max_trials: int = eqx.field(static=True, default=60)
+    # Sub-batch sizes (fractions of the batch) that the last running paths move to; sizes
+    # below `min_compacted_batch` rows are not used.
+    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25, 0.0625))
+    min_compacted_batch: int = eqx.field(static=True, default=8)
 
 
 def adaptive_march(
@@ -52,14 +63,18 @@ def adaptive_march(
     p = jnp.zeros((batch, 0), dtype)
     active = jnp.ones(batch, bool) if active is None else active
 
-    def args_at(s):
+    def args_at(s, x0, tf):
         return LandingArgs(x_end + s[:, None] * (x0 - x_end), tf)
 
     s_start = jnp.full(batch, control.start, dtype)
-    guess = straight_guess(args_at(s_start).x0, x_end, tau[0])
-    blank = initial_carry(solver, bvp, tau, guess, p, args_at(s_start))
+    guess = straight_guess(args_at(s_start, x0, tf).x0, x_end, tau[0])
+    blank = initial_carry(solver, bvp, tau, guess, p, args_at(s_start, x0, tf))
     zeros = jnp.zeros(batch, jnp.int32)
+    # Everything per path lives in the carry (x0 and tf included), so that the loop can move
+    # rows into smaller batches.
     state = dict(
+        x0=x0,
+        tf=tf,
         sol=blank,
         has_solution=jnp.zeros(batch, bool),  # a converged step exists (its lu is valid)
         s=jnp.zeros(batch, dtype),  # last converged s (0: none yet)
@@ -74,10 +89,12 @@ def adaptive_march(
     )
 
     def body(c):
-        s_try = jnp.where(c["has_solution"], jnp.minimum(1.0, c["s"] * c["ratio"]), s_start)
+        s_first = jnp.full_like(c["s"], control.start)
+        s_try = jnp.where(c["has_solution"], jnp.minimum(1.0, c["s"] * c["ratio"]), s_first)
         prev = c["sol"]
-        sol = solver.solve(bvp, prev.tau, prev.y, p, args_at(s_try), lu=prev.lu,
-                           lu_valid=c["has_solution"], active=c["running"])
+        no_params = jnp.zeros((s_try.shape[0], 0), dtype)
+        sol = solver.solve(bvp, prev.tau, prev.y, no_params, args_at(s_try, c["x0"], c["tf"]),
+                           lu=prev.lu, lu_valid=c["has_solution"], active=c["running"])
         run = c["running"]
         ok = run & sol.success
         fast = sol.iterations <= control.fast_iterations
@@ -91,6 +108,8 @@ def adaptive_march(
         gave_up = run & ~ok & ((ratio < control.min_ratio) | if_first | (trials >= control.max_trials))
         gave_up = gave_up | (run & ok & ~reached & (trials >= control.max_trials))
         return dict(
+            x0=c["x0"],
+            tf=c["tf"],
             sol=_where(ok, sol, prev),
             has_solution=c["has_solution"] | ok,
             s=jnp.where(ok, s_try, c["s"]),
@@ -104,6 +123,7 @@ def adaptive_march(
             jacobians=c["jacobians"] + jnp.where(run, sol.jacobians, 0),
         )
 
-    c = lax.while_loop(lambda c: jnp.any(c["running"]), body, state)
+    c = compacting_while_loop(lambda c: c["running"], body, state,
+                              compaction_sizes(batch, control.compaction, control.min_compacted_batch))
     return MarchResult(c["sol"], c["reached"], c["failed_step"], c["failed_status"], c["trials"],
                        c["iterations"], c["jacobians"])
