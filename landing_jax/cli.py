@@ -36,7 +36,22 @@ VERIFY_KEYS = ("defect", "landing_error", "cost_rel_gap", "passed")
 
 def _solver_options(args) -> dict:
     return {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
-            "tf_predictor": args.tf_predictor, "yaw_wrap": args.yaw_wrap}
+            "tf_predictor": args.tf_predictor, "yaw_wrap": args.yaw_wrap,
+            "rotated_yaw": _rotated_yaw(args.rotated_yaw)}
+
+
+def _rotated_yaw(text: str | None) -> tuple[float, ...]:
+    """Parse --rotated-yaw: None (the shipped candidates), 'none', or comma-separated radians."""
+    from .pipeline._pipeline import ROTATED_YAW
+
+    if text is None:
+        return ROTATED_YAW
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"--rotated-yaw takes 'none' or comma-separated angles in radians, got {text!r}") from None
 
 
 def _cmd_solve(args) -> int:
@@ -151,6 +166,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--yaw-wrap", default="all", choices=("none", "predictor", "all"),
                        help="candidate homotopies that also get a copy marching the other way "
                             "round in yaw (default: all)")
+        p.add_argument("--rotated-yaw", default=None,
+                       help="initial yaw angles (radians, comma-separated, or 'none') of the extra "
+                            "candidates solved in turned Earth axes (default: pi/2,-pi/2)")
 
     p = sub.add_parser("solve", help="solve landings from given or random initial states")
     p.add_argument("--x0", help=".npy file holding (B, 12) or (12,) initial states")

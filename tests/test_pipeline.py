@@ -1,7 +1,8 @@
 """The whole pipeline, `landing_jax.solve`, and the command line, on one small batch.
 
 One batch mixes a reference state and a state whose cheapest extremal only a yaw-wrapped
-homotopy reaches with a NaN row and a singular-attitude row: the bad rows fail alone with their
+homotopy reaches with a NaN row and a singular-attitude row (and one more state needs the
+candidates in turned Earth axes): the bad rows fail alone with their
 reason, the good rows are solved, strictly checked, and at least as cheap as independent
 references (the SciPy indirect solutions, a direct method). The CLI test reuses the same compiled program (same options)."""
 
@@ -30,6 +31,14 @@ YAW_STATE = np.array([-9.662066822853745, 0.9139119327967204, 39.9328360685058,
                       -0.02296307124113728, 0.24342949672537095, -0.14973291509782438,
                       0.16938040589016246, 0.25725707854903845, -2.834457984598066, 0.0, 0.0, 0.0])
 YAW_DIRECT_COST, YAW_STRAIGHT_COST = 24.352472, 24.431568
+#: State 23 of results/direct/compare.csv (psi0 = -2.98): the straight and yaw-wrapped marches
+#: reach extremals turning -6.14 rad (cost 35.086913, both t_f); the cheapest of the direct
+#: method's solves turns +6.18 rad (cost 35.073472), and only the candidate marched in Earth
+#: axes turned to an initial yaw of -pi/2 reaches it.
+TURNED_STATE = np.array([-9.637839077981063, -2.3366625540032704, 88.94265418278775,
+                         -0.2323210883195863, 0.40378484543031967, 0.29061565362198616,
+                         -0.2387209990774406, 0.22164044608940348, -2.975499471650607, 0.0, 0.0, 0.0])
+TURNED_DIRECT_COST, TURNED_STRAIGHT_COST = 35.073472, 35.086913
 
 
 @pytest.fixture(scope="module")
@@ -77,13 +86,27 @@ def test_good_rows_are_solved_and_no_costlier_than_the_references(solution, refe
 
 def test_a_yaw_wrapped_homotopy_reaches_the_cheaper_yaw_branch(solution):
     assert bool(solution.success[1]), solution.reasons[1]
-    # Candidates: t_f = 24, the t_f network's, then their yaw-wrapped copies.
-    assert int(solution.candidate[1]) in (2, 3)
+    # Candidates: t_f = 24, the t_f network's, their yaw-wrapped copies, then the two in turned
+    # Earth axes; the straight marches (0, 1) reach the costlier branch.
+    assert int(solution.candidate[1]) not in (0, 1)
     cost = float(solution.cost[1])
     assert cost <= YAW_DIRECT_COST * (1 + 1e-5) and cost < YAW_STRAIGHT_COST * (1 - 2e-3)
     x = np.asarray(solution.x[1])
     np.testing.assert_allclose(x[0], YAW_STATE, atol=1e-9)  # shifted back to the given psi0
     assert -3.5 < x[-1, 8] - x[0, 8] < -3.2  # the branch turning -3.37 rad
+
+
+def test_a_homotopy_in_turned_earth_axes_reaches_a_yaw_branch_the_others_miss():
+    # One state is padded to the batch of 4 rows above: the same compiled program.
+    sol = landing_jax.solve(TURNED_STATE, **OPTIONS)
+    assert bool(sol.success[0]), sol.reasons[0]
+    assert int(sol.candidate[0]) in (4, 5)
+    cost = float(sol.cost[0])
+    assert cost <= TURNED_DIRECT_COST * (1 + 1e-5) and cost < TURNED_STRAIGHT_COST * (1 - 2e-4)
+    x = np.asarray(sol.x[0])
+    np.testing.assert_allclose(x[0], TURNED_STATE, atol=1e-9)  # turned back to the given axes
+    np.testing.assert_allclose(x[-1, :2], 0.0, atol=1e-6)
+    assert 6.0 < x[-1, 8] - x[0, 8] < 6.4  # the branch turning +6.18 rad
 
 
 def test_returned_paths_satisfy_the_boundary_conditions_and_value_identities(solution, batch):

@@ -258,3 +258,24 @@ def test_the_canonical_system_is_traced_once_per_signature_not_once_per_use():
     assert len(_DYNAMICS_CALLS) == first
     jax.make_jaxpr(pmp.canonical_rhs)(jnp.ones(4, jnp.float32))  # a new signature is traced
     assert len(_DYNAMICS_CALLS) > first
+
+
+def test_turning_earth_axes_about_the_vertical_maps_extremals_to_extremals(quadrotor_pmp, rng):
+    # The pipeline's rotated candidates rely on this symmetry: the canonical flow commutes with
+    # the turn (the yaw rate is not shifted), and the running cost along it is unchanged.
+    model = quadrotor_pmp.ocp
+    y = jnp.asarray(random_quadrotor_points(rng, N_POINTS))
+    angle = jnp.asarray(rng.uniform(-4.0, 4.0, N_POINTS))
+    x, lam = _split(quadrotor_pmp, y)
+    x_t, lam_t = model.rotated_about_vertical(x, lam, angle)
+    rhs = jax.vmap(quadrotor_pmp.canonical_rhs)
+    f, f_t = rhs(y), rhs(jnp.concatenate([x_t, lam_t], -1))
+    dx_t, dlam_t = model.rotated_about_vertical(f[:, :12], f[:, 12:], angle)
+    np.testing.assert_allclose(np.asarray(f_t), np.asarray(jnp.concatenate([dx_t.at[:, 8].add(-angle), dlam_t], -1)),
+                               rtol=1e-12, atol=1e-12)
+    cost = jax.vmap(lambda x, lam: model.running_cost(x, quadrotor_pmp.optimal_control(x, lam)))
+    np.testing.assert_allclose(np.asarray(cost(x_t, lam_t)), np.asarray(cost(x, lam)), rtol=1e-13)
+    # A turn by 2 pi only shifts the yaw, exactly.
+    x_w, lam_w = model.rotated_about_vertical(x, lam, jnp.full(N_POINTS, 2 * jnp.pi))
+    np.testing.assert_array_equal(np.asarray(x_w), np.asarray(x.at[:, 8].add(2 * jnp.pi)))
+    np.testing.assert_array_equal(np.asarray(lam_w), np.asarray(lam))

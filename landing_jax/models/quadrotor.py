@@ -122,6 +122,25 @@ class Quadrotor(AbstractOptimalControlProblem):
     def reference_control(self, x):
         return self.hover_control().astype(x.dtype)
 
+    def rotated_about_vertical(
+        self, x: Float[Array, "*batch 12"], lam: Float[Array, "*batch 12"], angle: Float[Array, "*batch"]
+    ) -> tuple[Float[Array, "*batch 12"], Float[Array, "*batch 12"]]:
+        """Return (x, lambda) seen from Earth axes turned by `angle` about the vertical.
+
+        Dynamics, cost and terminal set are invariant under this map (position turned, yaw
+        shifted by `angle`; body-frame velocity, roll, pitch, body rates unchanged), so it maps
+        extremals to extremals of the same cost. The costate turns with the position (an
+        orthogonal map) and is not shifted. An angle of 2 pi k only shifts the yaw.
+        """
+        turn = angle - 2 * jnp.pi * jnp.round(angle / (2 * jnp.pi))  # exact for multiples of 2 pi
+        c, s = jnp.cos(turn)[..., None], jnp.sin(turn)[..., None]
+
+        def turn_xy(a):
+            xy = jnp.concatenate([c * a[..., :1] - s * a[..., 1:2], s * a[..., :1] + c * a[..., 1:2]], -1)
+            return jnp.concatenate([xy, a[..., 2:]], axis=-1)
+
+        return turn_xy(x).at[..., 8].add(angle), turn_xy(lam)
+
     def rotor_matrix(self) -> Float[Array, "4 4"]:
         """Return E with u = E F for rotor thrusts F = (F1, F2, F3, F4)."""
         l, c = self.arm_length, self.torque_coefficient

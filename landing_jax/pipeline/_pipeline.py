@@ -1,8 +1,9 @@
 """The whole method for a batch of initial states, as one jit-compiled function.
 
-For each x0 the pipeline builds C candidate homotopies (one per candidate marching final
-time: by default the paper's t_f = 24 and the t_f predictor's value at x0), runs them all as one
-batch of B * C paths (space marching of the fixed-time problem, then the free-time solve),
+For each x0 the pipeline builds C candidate homotopies (by default six: the marching final times
+t_f = 24 (the paper's) and the t_f predictor's value at x0, each marched straight to x0 and
+yaw-wrapped, and two more with the predictor's t_f in Earth axes turned so that the initial yaw
+is +-pi/2), runs them all as one batch of B * C paths (space marching of the fixed-time problem, then the free-time solve),
 checks every candidate strictly, and keeps the cheapest verified extremal per x0.
 
 The default march is the adaptive one (per-path steps, small Newton budgets per step; a
@@ -12,6 +13,8 @@ schedule with the same budgets and about 245/256 with large budgets at K = 30
 Several extremals per state are common (findings.md), so comparing candidates is part of
 solving, not an extra.
 """
+
+import math
 
 import equinox as eqx
 import jax
@@ -31,6 +34,11 @@ from ..ocp import LandingArgs, PontryaginBVP, cost_to_go, path_cost
 from ..tf_predictor import AbstractTfPredictor, ConstantTfPredictor
 from ._solution import LandingSolution
 
+#: The default `rotated_yaw` candidates: initial yaw turned to +-pi/2. With them the 30 states
+#: compared with a direct method all end within 2e-6 of its best cost; without them 2 of 30 were
+#: 3.8e-4 and 2.7e-3 above it (README.md, experiments/compare_direct.py).
+ROTATED_YAW = (0.5 * math.pi, -0.5 * math.pi)
+
 #: |theta| above this is refused: the Euler-angle kinematics is singular at pi/2.
 MAX_PITCH = 1.4
 
@@ -49,6 +57,11 @@ class LandingPipeline(eqx.Module):
       branch: without the copies, 4 of 30 states (all with psi0 near +-pi) ended 0.3-1.0%
       above a direct method's optimum. A copy's solution is shifted back by 2 pi in psi, and
       the cheapest verified candidate is kept as for any other. Each copy adds B rows.
+    - `rotated_yaw`: more candidates, marched with the predictor's t_f in Earth axes turned
+      about the vertical so that the initial yaw is each of these angles (the problem is
+      invariant under that turn, `Quadrotor.rotated_about_vertical`; the solution is turned
+      back). The homotopy then turns through a different yaw range and can reach yaw-turn
+      branches that neither the straight nor the wrapped march reaches. Each adds B rows.
     - `n_steps`, `schedule`: marching steps and "geometric" (from `march_start`), "uniform"
       (the paper's) or "adaptive" (per-path step control, at most 2 `n_steps` trials).
     - `n_nodes`: mesh nodes; `tol`: collocation tolerance of the final free-time solve;
@@ -67,6 +80,7 @@ class LandingPipeline(eqx.Module):
     march_times: tuple[float, ...] = eqx.field(static=True, default=(24.0,))
     use_predictor_candidate: bool = eqx.field(static=True, default=True)
     yaw_wrap: str = eqx.field(static=True, default="all")
+    rotated_yaw: tuple[float, ...] = eqx.field(static=True, default=ROTATED_YAW)
     n_steps: int = eqx.field(static=True, default=30)
     schedule: str = eqx.field(static=True, default="adaptive")
     march_start: float = eqx.field(static=True, default=1e-3)
@@ -93,7 +107,7 @@ class LandingPipeline(eqx.Module):
     @property
     def n_candidates(self) -> int:
         flags = self._wrapped()
-        return len(flags) + sum(flags)
+        return len(flags) + sum(flags) + len(self.rotated_yaw)
 
     def _schedule(self):
         if self.schedule == "geometric":
@@ -130,18 +144,24 @@ class LandingPipeline(eqx.Module):
         times = [jnp.full(batch, t, dtype) for t in self.march_times]
         if self.use_predictor_candidate:
             times.append(tf_pred)
-        # Yaw-wrapped copies: march to psi0 - 2 pi sign(psi0), the same state, the other way round.
+        # Each candidate solves the problem in Earth axes turned by an angle about the vertical
+        # (an exact symmetry): 0, then for the yaw-wrapped copies -2 pi sign(psi0) (a pure yaw
+        # shift: the same state, marched the other way round), then for `rotated_yaw` the
+        # angles that make the initial yaw o.
         wrap_shift = jnp.where(safe_x0[:, 8] >= 0, -2 * jnp.pi, 2 * jnp.pi).astype(dtype)
-        shifts = [jnp.zeros(batch, dtype)] * len(times)
+        turns = [jnp.zeros(batch, dtype)] * len(times)
         wrapped = [t for t, flag in zip(times, self._wrapped()) if flag]
-        times, shifts = times + wrapped, shifts + [wrap_shift] * len(wrapped)
+        times, turns = times + wrapped, turns + [wrap_shift] * len(wrapped)
+        for yaw in self.rotated_yaw:
+            times.append(tf_pred)
+            turns.append((yaw - safe_x0[:, 8]).astype(dtype))
         n_cand = len(times)
         cand_tf = jnp.concatenate(times)  # (C B,), candidate-major
-        cand_shift = jnp.concatenate(shifts)
+        cand_turn = jnp.concatenate(turns)
         cand_x0 = jnp.tile(safe_x0, (n_cand, 1))
         cand_valid = jnp.tile(valid, n_cand)
-        # The problems the homotopies solve; their solutions are shifted back in psi below.
-        march_x0 = cand_x0.at[:, 8].add(cand_shift)
+        # The problems the homotopies solve; their solutions are turned back below.
+        march_x0, _ = model.rotated_about_vertical(cand_x0, jnp.zeros_like(cand_x0), cand_turn)
 
         fixed = PontryaginBVP(this.model, free_time=False)
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
@@ -189,9 +209,9 @@ class LandingPipeline(eqx.Module):
         error = rows(sol.error, fine.error)
         iterations = sol.iterations.at[idx].add(jnp.where(better, fine.iterations, 0))
 
-        # Back to the problem from x0: the dynamics and the terminal set are 2 pi-periodic in
-        # psi, so the shifted path solves it exactly (f is unchanged).
-        y = y.at[:, :, 8].add(-cand_shift[:, None])
+        # Back to the problem from x0: the turned-back path solves it exactly (f is recomputed).
+        x_back, lam_back = model.rotated_about_vertical(y[..., :12], y[..., 12:], -cand_turn[:, None])
+        y = jnp.concatenate([x_back, lam_back], axis=-1)
 
         s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
         y, p, f = _differentiable(free_d, tau, y, p, LandingArgs(cand_x0_d, cand_tf),
