@@ -18,11 +18,11 @@ from .._status import Status
 from ._pipeline import LandingPipeline
 from ._solution import LandingSolution
 
-#: Rows per compiled chunk. The shipped pipeline's program needs 25.6 MB per row (four
-#: candidates, 81 nodes; experiments/memory_scaling.py): 3.2 GB at 128 rows, which with the
-#: process itself (about 1.4 GB, and 2 GB more while compiling; README.md) keeps a batch of
-#: any size within 8 GB.
-DEFAULT_BATCH_SIZE = 128
+#: Rows per compiled chunk. The pipeline's program needs 6.4 MB per candidate homotopy and row
+#: (25.6 MB per row with four candidates, 81 nodes; experiments/memory_scaling.py), so with the
+#: six shipped candidates 2.5 GB at 64 rows, which with the process itself (about 1.4 GB, and
+#: 2 GB more while compiling; README.md) keeps a batch of any size within 8 GB.
+DEFAULT_BATCH_SIZE = 64
 
 #: LandingSolution fields that hold NaN on a failed row.
 PATH_FIELDS = ("tf", "cost", "t", "x", "lam", "u", "thrust", "cost_to_go")
