@@ -35,6 +35,9 @@ def main(argv=None):
     parser.add_argument("--march-max-jacobians", type=int, default=None)
     parser.add_argument("--yaw-wrap", default=None, choices=["none", "predictor", "all"],
                         help="yaw-wrapped candidate copies (default: shipped, 'all')")
+    parser.add_argument("--rotated-yaw", default=None,
+                        help="initial yaws of the candidates in turned Earth axes, or 'none' "
+                             "(default: shipped, pi/2,-pi/2)")
     parser.add_argument("--dtype", default="float64", choices=["float64", "float32"],
                         help="precision of the landing_jax solve (float32 for GPU throughput)")
     parser.add_argument("--out", default="results/bench_pipeline.json")
@@ -45,6 +48,10 @@ def main(argv=None):
     for key in ("schedule", "march_max_iterations", "march_max_jacobians", "yaw_wrap"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
+    if args.rotated_yaw is not None:
+        from landing_jax.cli import _rotated_yaw
+
+        options["rotated_yaw"] = _rotated_yaw(args.rotated_yaw)
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, **options).tf)
     compile_s = time.perf_counter() - t0

@@ -7,8 +7,8 @@ Rows are the pipeline's: each of `--states` uniform samples of S0 gets its four 
 homotopies (marching t_f = 24 and the t_f network's value, each also yaw-wrapped). Each
 variant is compiled, then timed on a second run. Writes results/march_compaction/
 {trials.csv (how many paths were still running at each trial), summary.json}; the last
-printed line is one JSON object with the run and compile times of both variants and whether
-they gave the same paths.
+printed line is one JSON object with the run and compile times of both variants, whether they
+gave the same paths, and the time of the free-time solve that follows the march.
 """
 
 import argparse
@@ -25,7 +25,7 @@ import landing_jax  # noqa: F401  (float64)
 from landing_jax.bvp import CollocationSolver
 from landing_jax.continuation import AdaptiveMarch, adaptive_march
 from landing_jax.models.quadrotor import sample_initial_states
-from landing_jax.ocp import PontryaginBVP
+from landing_jax.ocp import LandingArgs, PontryaginBVP
 from landing_jax.pipeline import default_pipeline
 
 
@@ -69,6 +69,22 @@ def main(argv=None):
         summary[name] = dict(run_s=run_s, compile_s=first - run_s, mean_trials=float(np.mean(result.steps)),
                              max_trials=int(np.max(result.steps)), reached=float(np.mean(result.reached)))
         print(name, summary[name], flush=True)
+    # The free-time solve that follows the march in the pipeline, timed the same way: the
+    # march is most of a solve.
+    free = PontryaginBVP(pipe.model, free_time=True, free_time_condition="scaled_hamiltonian")
+    final_solver = CollocationSolver(tol=pipe.tol, bc_tol=pipe.bc_tol)
+
+    @jax.jit
+    def final(march, x0, tf):
+        guess = march.solution
+        return final_solver.solve(free, guess.tau, guess.y, tf[:, None], LandingArgs(x0, tf), active=march.reached)
+
+    jax.block_until_ready(final(results["compacted"], x0, tf))
+    t0 = time.perf_counter()
+    free_sol = jax.block_until_ready(final(results["compacted"], x0, tf))
+    summary["free_time_solve_s"] = time.perf_counter() - t0
+    summary["free_time_success"] = float(np.mean(free_sol.success))
+    print("free-time solve", summary["free_time_solve_s"], flush=True)
     steps = np.asarray(results["plain"].steps)
     for trial in range(1, int(steps.max()) + 1):
         rows.append(dict(trial=trial, running=int(np.sum(steps >= trial))))

@@ -24,7 +24,7 @@ run does not assume: by default it uses what exists, subsets of results/dataset_
 the paper's setting, generate a large dataset and run
 
     python -m landing_jax dataset --out results/dataset_2000n --n-paths 2000 --seed 2000 \
-        --chunk-size 64 --no-progress --yaw-wrap none                  # 72 min here
+        --chunk-size 64 --no-progress --yaw-wrap none --rotated-yaw none   # 72 min here
     python experiments/value_feedback.py --dataset results/dataset_2000n \
         --sizes 1000,1500,2000 --epochs 300 --out results/value_feedback_2000   # 12 min
 

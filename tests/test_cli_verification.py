@@ -102,3 +102,14 @@ def test_the_cli_keeps_compiled_programs_between_runs_unless_told_otherwise(tmp_
     # a cache the user configured for JAX is left as it is
     assert compilation_cache_dir({"JAX_COMPILATION_CACHE_DIR": str(tmp_path),
                                   "LANDING_JAX_CACHE_DIR": str(tmp_path / "c")}) is None
+
+
+def test_rotated_yaw_candidates_are_chosen_on_the_command_line():
+    from landing_jax.cli import UsageError, _rotated_yaw
+    from landing_jax.pipeline._pipeline import ROTATED_YAW
+
+    assert _rotated_yaw(None) == ROTATED_YAW and len(ROTATED_YAW) == 2
+    assert _rotated_yaw("none") == ()
+    assert _rotated_yaw("1.5, -0.5") == (1.5, -0.5)
+    with pytest.raises(UsageError, match="--rotated-yaw"):
+        _rotated_yaw("pi/2")
