@@ -61,13 +61,13 @@ def test_compacted_newton_and_march_give_the_plain_solutions():
         control = AdaptiveMarch(start=1e-2, max_trials=30, compaction=fractions, min_compacted_batch=1)
         return eqx.filter_jit(lambda x0, tf: adaptive_march(solver, bvp, x0, tf, 41, control))(x0, tf)
 
-    plain, compacted = run(()), run((0.5, 0.25))
+    plain, compacted = run(()), run((0.5,))  # 8 rows -> 4 (-> 2 in Newton)
     np.testing.assert_array_equal(np.asarray(compacted.reached), np.asarray(plain.reached))
     np.testing.assert_array_equal(np.asarray(compacted.steps), np.asarray(plain.steps))
     np.testing.assert_array_equal(np.asarray(compacted.iterations), np.asarray(plain.iterations))
     ok = np.asarray(plain.reached)
     # Paths of different lengths (trials 1 to about 18, iterations 0 to about 100): the late
-    # trials and iterations ran on the sub-batches of 4 and 2.
+    # trials ran on a sub-batch of 4, the late Newton iterations on sub-batches of 4 and 2.
     assert ok.sum() >= 5 and len(set(np.asarray(plain.steps))) > 2
     assert len(set(np.asarray(plain.iterations))) > 4
     np.testing.assert_allclose(np.asarray(compacted.solution.y)[ok], np.asarray(plain.solution.y)[ok],

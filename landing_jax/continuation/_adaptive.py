@@ -10,9 +10,8 @@ or fails when its ratio falls below `min_ratio` or it has used `max_trials` tria
 Paths need 7 to 60 trials (median about 17), and a batched trial costs the whole batch, so the
 loop moves its last running paths into smaller batches as the others finish
 (`compacting_while_loop`, sizes `compaction` times the batch). On the 128 candidate rows of 32
-states, where one path ran all 60 trials and 3 ran more than 36, this took the march from 141 s
-to 97 s, and with the Newton loop compacted as well to 86 s, with the same paths
-(experiments/march_compaction.py).
+states, where one path ran all 60 trials and 3 ran more than 36, this and the compacted Newton
+loop took the march from 141 s to 85 s, with the same paths (experiments/march_compaction.py).
 """
 
 import equinox as eqx

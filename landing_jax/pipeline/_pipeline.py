@@ -1,10 +1,11 @@
 """The whole method for a batch of initial states, as one jit-compiled function.
 
-For each x0 the pipeline builds C candidate homotopies (by default six: the marching final times
-t_f = 24 (the paper's) and the t_f predictor's value at x0, each marched straight to x0 and
-yaw-wrapped, and two more with the predictor's t_f in Earth axes turned so that the initial yaw
-is +-pi/2), runs them all as one batch of B * C paths (space marching of the fixed-time problem, then the free-time solve),
-checks every candidate strictly, and keeps the cheapest verified extremal per x0.
+For each x0 the pipeline builds C candidate homotopies (by default six: the marching final
+times t_f = 24 (the paper's) and the t_f predictor's value at x0, each marched straight to x0
+and yaw-wrapped, and two more with the predictor's t_f in Earth axes turned so that the initial
+yaw is +-pi/2), runs them all as one batch of B * C paths (space marching of the fixed-time
+problem, then the free-time solve), checks every candidate strictly, and keeps the cheapest
+verified extremal per x0.
 
 The default march is the adaptive one (per-path steps, small Newton budgets per step; a
 failed step is retried smaller): on 64 states it solved 64/64 against 47/64 for the geometric

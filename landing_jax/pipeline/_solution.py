@@ -27,7 +27,7 @@ class LandingSolution(eqx.Module):
     - `error` (B,): the collocation error estimate; `iterations` (B,): Newton iterations in all
       solves; `homotopy_steps` (B,): continuation steps used; `candidate` (B,): which candidate
       homotopy gave the kept extremal (the order of `LandingPipeline`'s march_times, the
-      predictor's t_f, then the yaw-wrapped copies).
+      predictor's t_f, then the yaw-wrapped copies, then the `rotated_yaw` candidates).
     """
 
     x0: Float[Array, "B 12"]
