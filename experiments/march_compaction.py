@@ -3,8 +3,9 @@ batches (`landing_jax._compaction`), on the same candidate rows, in one run.
 
     python experiments/march_compaction.py --states 32
 
-Rows are the pipeline's: each of `--states` uniform samples of S0 gets its four candidate
-homotopies (marching t_f = 24 and the t_f network's value, each also yaw-wrapped). Each
+Rows are four of the pipeline's candidate homotopies per state, for `--states` uniform samples
+of S0: marching t_f = 24 and the t_f network's value, each also yaw-wrapped (the shipped
+pipeline's two candidates in turned Earth axes came later and are not included). Each
 variant is compiled, then timed on a second run. Writes results/march_compaction/
 {trials.csv (how many paths were still running at each trial), summary.json}; the last
 printed line is one JSON object with the run and compile times of both variants, whether they
@@ -30,7 +31,8 @@ from landing_jax.pipeline import default_pipeline
 
 
 def candidate_rows(pipe, x0):
-    """Return (march x0 (4B, 12), marching t_f (4B,)) as the shipped pipeline builds them."""
+    """Return (march x0 (4B, 12), marching t_f (4B,)): the pipeline's straight and yaw-wrapped
+    candidates (a copy of that part of `LandingPipeline.__call__`)."""
     tf_pred = jnp.clip(pipe.tf_predictor(x0), 1.0, 60.0)
     tf = jnp.concatenate([jnp.full(x0.shape[0], 24.0), tf_pred] * 2)
     wrap = jnp.where(x0[:, 8] >= 0, -2 * jnp.pi, 2 * jnp.pi)

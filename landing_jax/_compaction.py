@@ -1,7 +1,7 @@
 """A batched `lax.while_loop` that moves its last running rows into smaller batches.
 
 Why: a vmapped loop runs until its slowest row is done, and every trip costs the whole batch.
-In the adaptive march the rows need 8 to 60 trips (median about 17), so most trips of a plain
+In the adaptive march the rows need 7 to 60 trips (median about 17), so most trips of a plain
 loop are spent on rows that have already finished. Here the loop runs on the full batch while
 more than `sizes[0]` rows are running, then gathers the running rows into a batch of that
 size and carries on there, and so on down the ladder; the rows are scattered back at the end.
