@@ -6,7 +6,11 @@ landing_jax solves `--batch` uniform samples of the initial set S0 (after one co
 the same shapes); scipy.integrate.solve_bvp runs the paper's Alg. 3 (K = 60 uniform steps,
 t_f guess 24, the t_f * H form) on the first `--scipy-count` of the same states. Writes
 results/bench_pipeline.json; the last printed line is one JSON object with s_per_path,
-success_rate, scipy_s_per_path, scipy_success_rate and ratio.
+success_rate, scipy_s_per_path, scipy_success_rate, ratio, compile_s (the first call, which
+compiles), peak_rss_mb, fast_path_rate (share of states the warm starts from the library
+solved, without the homotopies from the origin) and solves_per_path (an estimate: candidates
+run times the kept candidate's homotopy steps plus its final solve). `--library none` runs
+the pipeline without the fast path.
 """
 
 import argparse
@@ -17,11 +21,14 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
-import landing_jax
-from landing_jax.baselines.scipy_quadrotor import space_marching
-from landing_jax.models.quadrotor import sample_initial_states
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import landing_jax  # noqa: E402
+from landing_jax.baselines.scipy_quadrotor import space_marching  # noqa: E402
+from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
 
 
 def main(argv=None):
@@ -40,6 +47,8 @@ def main(argv=None):
                              "(default: shipped, pi/2,-pi/2)")
     parser.add_argument("--dtype", default="float64", choices=["float64", "float32"],
                         help="precision of the landing_jax solve (float32 for GPU throughput)")
+    parser.add_argument("--library", default=None,
+                        help="library of solved landings: a path, or 'none' (default: shipped)")
     parser.add_argument("--out", default="results/bench_pipeline.json")
     args = parser.parse_args(argv)
 
@@ -48,6 +57,8 @@ def main(argv=None):
     for key in ("schedule", "march_max_iterations", "march_max_jacobians", "yaw_wrap"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
+    if args.library is not None:
+        options["library"] = None if args.library == "none" else args.library
     if args.rotated_yaw is not None:
         from landing_jax.cli import _rotated_yaw
 
@@ -68,6 +79,12 @@ def main(argv=None):
         scipy_cost.append(r.result.cost if r.success else np.nan)
     scipy_s = (time.perf_counter() - t0) / max(1, args.scipy_count)
     cost = np.asarray(sol.cost)[: args.scipy_count]
+    pipeline = landing_jax.pipeline._resolve_pipeline(None, options)
+    fast = np.asarray(sol.fast_path)
+    steps = np.asarray(sol.homotopy_steps)
+    solves = np.where(fast, pipeline.warm_neighbours * (steps + 2),
+                      pipeline.n_candidates * (steps + 1)
+                      + (pipeline.warm_neighbours * 4 if pipeline.library is not None else 0))
     both = np.asarray(scipy_ok) & success[: args.scipy_count]
     out = {
         "batch": args.batch,
@@ -84,6 +101,8 @@ def main(argv=None):
         "mean_homotopy_steps": float(np.asarray(sol.homotopy_steps)[success].mean()),
         "mean_iterations": float(np.asarray(sol.iterations)[success].mean()),
         "failures": {r: int(n) for r, n in zip(*np.unique(np.asarray(sol.reasons)[~success], return_counts=True))},
+        "fast_path_rate": float(fast.mean()),
+        "solves_per_path": float(solves.mean()),
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "device": jax.devices()[0].platform,

@@ -22,14 +22,16 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-import landing_jax  # noqa: F401  (float64)
-from landing_jax.baselines.scipy_quadrotor import solve_fixed_time
-from landing_jax.bvp import CollocationSolver
-from landing_jax.models import Quadrotor
-from landing_jax.ocp import LandingArgs, PontryaginBVP
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from landing_jax.baselines.scipy_quadrotor import solve_fixed_time  # noqa: E402
+from landing_jax.bvp import CollocationSolver  # noqa: E402
+from landing_jax.models import Quadrotor  # noqa: E402
+from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
 
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
 

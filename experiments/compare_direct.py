@@ -22,10 +22,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+import jax
 
-from landing_jax.baselines.casadi_direct import DEFAULT_GUESSES, best_direct
-from landing_jax.models.quadrotor import STATE_NAMES
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from landing_jax.baselines.casadi_direct import DEFAULT_GUESSES, best_direct  # noqa: E402
+from landing_jax.models.quadrotor import STATE_NAMES  # noqa: E402
 
 
 def tf_fit(x0: np.ndarray) -> float:

@@ -13,10 +13,14 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
+import jax
 
-import landing_jax
-from landing_jax.models.quadrotor import STATE_NAMES
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import landing_jax  # noqa: E402
+from landing_jax.models.quadrotor import STATE_NAMES  # noqa: E402
 
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
 
@@ -54,15 +58,21 @@ def main(argv=None):
     ax.plot(x[:, 0], x[:, 1], x[:, 2])
     ax.scatter(*x[0, :3], color="g", label="start")
     ax.scatter(0, 0, 0, color="r", label="pad")
-    ax.set_xlabel("x"); ax.set_ylabel("y"); ax.set_zlabel("z"); ax.legend(fontsize=7)
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+    ax.legend(fontsize=7)
     for k, (cols, title) in enumerate([((0, 1, 2), "position p(t) [m]"), ((6, 7, 8), "attitude eta(t) [rad]")]):
         a = fig.add_subplot(1, 4, k + 2)
         for c in cols:
             a.plot(t, x[:, c], label=STATE_NAMES[c])
-        a.set_xlabel("t [s]"); a.set_title(title, fontsize=9); a.legend(fontsize=7)
+        a.set_xlabel("t [s]")
+        a.set_title(title, fontsize=9)
+        a.legend(fontsize=7)
     a = fig.add_subplot(1, 4, 4)
     a.plot(t, thrust)
-    a.set_xlabel("t [s]"); a.set_title("rotor thrusts [N]", fontsize=9)
+    a.set_xlabel("t [s]")
+    a.set_title("rotor thrusts [N]", fontsize=9)
     fig.suptitle(f"t_f* = {summary['tf']:.2f} s, cost {summary['cost']:.3f}", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "path.png", dpi=110)

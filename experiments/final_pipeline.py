@@ -19,10 +19,13 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
-import landing_jax
-from landing_jax.models.quadrotor import STATE_NAMES, sample_initial_states
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import landing_jax  # noqa: E402
+from landing_jax.models.quadrotor import STATE_NAMES, sample_initial_states  # noqa: E402
 
 
 def main(argv=None):

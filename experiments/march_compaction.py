@@ -19,15 +19,17 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-import landing_jax  # noqa: F401  (float64)
-from landing_jax.bvp import CollocationSolver
-from landing_jax.continuation import AdaptiveMarch, adaptive_march
-from landing_jax.models.quadrotor import sample_initial_states
-from landing_jax.ocp import LandingArgs, PontryaginBVP
-from landing_jax.pipeline import default_pipeline
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from landing_jax.bvp import CollocationSolver  # noqa: E402
+from landing_jax.continuation import AdaptiveMarch, adaptive_march  # noqa: E402
+from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
+from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
+from landing_jax.pipeline import default_pipeline  # noqa: E402
 
 
 def candidate_rows(pipe, x0):

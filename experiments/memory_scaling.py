@@ -30,8 +30,8 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from landing_jax.pipeline import default_pipeline  # noqa: E402
 from landing_jax.models import sample_initial_states  # noqa: E402
+from landing_jax.pipeline import default_pipeline  # noqa: E402
 
 
 def program_bytes(pipeline, batch: int) -> dict:

@@ -22,13 +22,15 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-import landing_jax  # noqa: F401  (float64)
-from landing_jax.control import MPC, default_weights, reference_from_costates
-from landing_jax.models import Quadrotor
-from landing_jax.models.quadrotor import STATE_NAMES
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from landing_jax.control import MPC, default_weights, reference_from_costates  # noqa: E402
+from landing_jax.models import Quadrotor  # noqa: E402
+from landing_jax.models.quadrotor import STATE_NAMES  # noqa: E402
 
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
 PAPER_TF = 14.58  # the paper's example: t_f* = 14.58 s, optimal cost 18.63, MPC cost 32.31

@@ -34,15 +34,17 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-import landing_jax  # noqa: F401  (enables float64)
-from landing_jax import Status
-from landing_jax.bvp import CollocationSolver
-from landing_jax.continuation import algorithm_1, algorithm_2, algorithm_3
-from landing_jax.models import Quadrotor
-from landing_jax.models.quadrotor import sample_initial_states
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from landing_jax import Status  # noqa: E402
+from landing_jax.bvp import CollocationSolver  # noqa: E402
+from landing_jax.continuation import algorithm_1, algorithm_2, algorithm_3  # noqa: E402
+from landing_jax.models import Quadrotor  # noqa: E402
+from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
 
 PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "optimal_landing_paper.tex"
 
@@ -379,8 +381,7 @@ def fig3(args) -> dict:
 
 def fig5(args) -> dict:
     """Alg. 3 with the t_f guess from a constant, the linear fit or the MLP, vs K (Fig. 5)."""
-    from landing_jax.tf_predictor import (ConstantTfPredictor, default_predictor,
-                                          reference_linear_predictor)
+    from landing_jax.tf_predictor import ConstantTfPredictor, default_predictor, reference_linear_predictor
 
     ks = parse_ints(args.ks)
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
@@ -421,8 +422,12 @@ def fig5(args) -> dict:
         rs = [r for r in results if r["predictor"] == name]
         ax.plot(ks, [100 * r["success_rate"] for r in rs], marker="o", label=name)
         ax2.plot(ks, [r["s_per_path"] for r in rs], marker="o", label=name)
-    ax.set_xlabel("marching steps K"); ax.set_ylabel("success rate (%)"); ax.set_ylim(0, 100)
-    ax2.set_xlabel("marching steps K"); ax2.set_ylabel("time per path (s)"); ax2.set_ylim(bottom=0)
+    ax.set_xlabel("marching steps K")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax2.set_xlabel("marching steps K")
+    ax2.set_ylabel("time per path (s)")
+    ax2.set_ylim(bottom=0)
     ax.legend(fontsize=8)
     fig.suptitle(f"Alg. 3 (uniform steps) with predicted $t_f$ guesses (n = {args.n})")
     fig.tight_layout()

@@ -6,30 +6,58 @@ Problems as in bench_solver.py. Prints ms per path for the residual, the Jacobia
 and averaged midpoints), the staircase factorisation, one chord solve, and whole solves with
 several solver options (with their mean iterations, factorisations and success).
 """
-import sys, time, numpy as np, jax, jax.numpy as jnp, equinox as eqx
-sys.path.insert(0, str(__import__('pathlib').Path(__file__).parent))
-from bench_solver import load_problems, interpolate_paths
-import landing_jax
-from landing_jax.bvp import CollocationSolver
-from landing_jax.bvp import _collocation as colloc, _staircase as st
-from landing_jax.models import Quadrotor
-from landing_jax.ocp import LandingArgs, PontryaginBVP
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_solver import interpolate_paths, load_problems  # noqa: E402
+
+from landing_jax.bvp import CollocationSolver  # noqa: E402
+from landing_jax.bvp import _collocation as colloc  # noqa: E402
+from landing_jax.bvp import _staircase as st  # noqa: E402
+from landing_jax.models import Quadrotor  # noqa: E402
+from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
+
 B, N = int(sys.argv[1]), int(sys.argv[2])
 x0, tf, tr, yr = load_problems()
 pick = np.tile(np.arange(87), 10)[:B]
-tau = jnp.tile(jnp.linspace(0, 1, N), (B, 1)); y = jnp.asarray(interpolate_paths(tr, yr, np.linspace(0,1,N))[pick])
-p = jnp.zeros((B, 0)); args = LandingArgs(jnp.asarray(x0[pick]), jnp.asarray(tf[pick]))
+tau = jnp.tile(jnp.linspace(0, 1, N), (B, 1))
+y = jnp.asarray(interpolate_paths(tr, yr, np.linspace(0, 1, N))[pick])
+p = jnp.zeros((B, 0))
+args = LandingArgs(jnp.asarray(x0[pick]), jnp.asarray(tf[pick]))
 bvp = PontryaginBVP(Quadrotor(), free_time=False)
+
+
 def timeit(name, f, *a):
-    f = eqx.filter_jit(f); jax.block_until_ready(f(*a)); t = time.perf_counter(); 
-    for _ in range(3): r = jax.block_until_ready(f(*a))
-    print(f"{name}: {(time.perf_counter()-t)/3/B*1e3:.3f} ms/path"); return r
-res = timeit("residual", lambda tau, y, p, a: jax.vmap(colloc.residual, in_axes=(None,0,0,0,0))(bvp, tau, y, p, a), tau, y, p, args)
-blocks = timeit("jacobian", lambda tau, y, p, a, r: jax.vmap(lambda *z: colloc.jacobian(bvp, *z, True))(tau, y, p, a, r), tau, y, p, args, res)
-timeit("jacobian avg", lambda tau, y, p, a, r: jax.vmap(lambda *z: colloc.jacobian(bvp, *z, False))(tau, y, p, a, r), tau, y, p, args, res)
+    f = eqx.filter_jit(f)
+    jax.block_until_ready(f(*a))
+    t = time.perf_counter()
+    for _ in range(3):
+        r = jax.block_until_ready(f(*a))
+    print(f"{name}: {(time.perf_counter() - t) / 3 / B * 1e3:.3f} ms/path")
+    return r
+
+
+res = timeit("residual", lambda tau, y, p, a: jax.vmap(colloc.residual, in_axes=(None, 0, 0, 0, 0))(bvp, tau, y, p, a),
+             tau, y, p, args)
+blocks = timeit("jacobian",
+                lambda tau, y, p, a, r: jax.vmap(lambda *z: colloc.jacobian(bvp, *z, True))(tau, y, p, a, r),
+                tau, y, p, args, res)
+timeit("jacobian avg", lambda tau, y, p, a, r: jax.vmap(lambda *z: colloc.jacobian(bvp, *z, False))(tau, y, p, a, r),
+       tau, y, p, args, res)
 lu = timeit("factor", jax.vmap(st.factor), blocks)
-timeit("solve", lambda lu, r: jax.vmap(lambda l, rr: st.solve(l, *colloc.residual_vector(rr, 0)))(lu, r), lu, res)
-for kw in [dict(max_mesh_refinements=0), dict(max_mesh_refinements=0, adapt_initial_mesh=True), dict(adapt_initial_mesh=True), dict(adapt_initial_mesh=True, exact_midpoint_jacobian=False)]:
+timeit("solve", lambda lu, r: jax.vmap(lambda lu_i, rr: st.solve(lu_i, *colloc.residual_vector(rr, 0)))(lu, r), lu, res)
+for kw in [dict(max_mesh_refinements=0), dict(max_mesh_refinements=0, adapt_initial_mesh=True),
+           dict(adapt_initial_mesh=True), dict(adapt_initial_mesh=True, exact_midpoint_jacobian=False)]:
     s = CollocationSolver(tol=1e-3, **kw)
     sol = timeit(str(kw), lambda *a: s.solve(bvp, *a), tau, y, p, args)
     print("   it", float(sol.iterations.mean()), "jac", float(sol.jacobians.mean()), "succ", float(sol.success.mean()))

@@ -46,20 +46,23 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-import landing_jax
-from landing_jax.bvp import CollocationSolver
-from landing_jax.control import (
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import landing_jax  # noqa: E402
+from landing_jax.bvp import CollocationSolver  # noqa: E402
+from landing_jax.control import (  # noqa: E402
     ValueFeedback,
     costate_scale,
     make_value_network,
     train_value_network,
     value_network_losses,
 )
-from landing_jax.models import Quadrotor
-from landing_jax.ocp import LandingArgs, PontryaginBVP
+from landing_jax.models import Quadrotor  # noqa: E402
+from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT.parent / "shared" / "reference" / "scipy_pmp_reference.npz"

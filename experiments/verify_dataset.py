@@ -11,10 +11,14 @@ import json
 import sys
 from types import SimpleNamespace
 
-import numpy as np
+import jax
 
-import landing_jax
-from landing_jax.data import load_dataset
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import landing_jax  # noqa: E402
+from landing_jax.data import load_dataset  # noqa: E402
 
 
 def main(argv=None):

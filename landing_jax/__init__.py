@@ -1,14 +1,12 @@
 """landing_jax: optimal landing by the indirect method, batched, jit-compiled and differentiable."""
 
-import jax
+# float64 is the library's default precision (the Pontryagin system is stiff in both time
+# directions), but importing it changes no JAX setting: enable float64 in your script or notebook
+# with `jax.config.update("jax_enable_x64", True)`. float32 arrays run in single precision.
 
-# float64 by default (the Pontryagin system is stiff in both time directions); pass float32
-# arrays to run in single precision.
-jax.config.update("jax_enable_x64", True)
-
-from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor, validation  # noqa: E402
-from ._status import Status, status_messages  # noqa: E402
-from .pipeline import (  # noqa: E402
+from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor, validation
+from ._status import Status, status_messages
+from .pipeline import (
     LandingPipeline,
     LandingSolution,
     VerifiedLanding,
@@ -16,7 +14,7 @@ from .pipeline import (  # noqa: E402
     solve_sharded,
     solve_verified,
 )
-from .validation import Verification, verify  # noqa: E402
+from .validation import Verification, verify
 
 __all__ = [
     "LandingPipeline",

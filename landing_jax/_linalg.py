@@ -8,7 +8,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 
-def spd_solve(a: Float[Array, "k k"], b: Float[Array, "k *rest"]) -> Float[Array, "k *rest"]:
+def spd_solve(a: Float[Array, "k k"], b: Float[Array, " k *rest"]) -> Float[Array, " k *rest"]:
     """Solve a x = b for symmetric positive definite `a` by an unrolled Cholesky factorisation.
 
     Returns x with the shape of b. k must be small (the loop is unrolled at trace time).

@@ -1,4 +1,4 @@
-"""Command line: `python -m landing_jax {solve,dataset,train-tf} ...` (`--help` on each)."""
+"""Command line: `python -m landing_jax {solve,dataset,library,train-tf} ...` (`--help` on each)."""
 
 import argparse
 import os
@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 SOLUTION_KEYS = ("x0", "success", "status", "tf", "cost", "t", "x", "lam", "u", "thrust",
-                 "cost_to_go", "in_initial_set", "error", "iterations", "homotopy_steps", "candidate")
+                 "cost_to_go", "in_initial_set", "error", "iterations", "homotopy_steps", "candidate",
+                 "fast_path")
 
 
 class UsageError(Exception):
@@ -37,7 +38,9 @@ VERIFY_KEYS = ("defect", "landing_error", "cost_rel_gap", "passed")
 def _solver_options(args) -> dict:
     return {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
             "tf_predictor": args.tf_predictor, "yaw_wrap": args.yaw_wrap,
-            "rotated_yaw": _rotated_yaw(args.rotated_yaw)}
+            "rotated_yaw": _rotated_yaw(args.rotated_yaw),
+            **({} if getattr(args, "library", "default") == "default"
+               else {"library": None if args.library == "none" else args.library})}
 
 
 def _rotated_yaw(text: str | None) -> tuple[float, ...]:
@@ -81,7 +84,8 @@ def _cmd_solve(args) -> int:
         result = solve_verified(x0, **chunking, **options)
         solution = result.solution
         refined = int(result.refined.sum())
-    out = {key: np.asarray(getattr(solution, key)) for key in SOLUTION_KEYS}
+    out = {key: np.asarray(getattr(solution, key)) for key in SOLUTION_KEYS
+           if getattr(solution, key) is not None}
     if not args.no_verify:
         out.update({f"verify_{k}": np.asarray(getattr(result.verification, k)) for k in VERIFY_KEYS})
     out["reason"] = status_messages(out["status"])
@@ -119,6 +123,25 @@ def _cmd_dataset(args) -> int:
     with np.load(pairs) as p:
         print(f"dataset in {out}: {int(p['n_success'])}/{args.n_paths} paths, "
               f"{p['x'].shape[0]} pairs in {pairs}")
+    return 0
+
+
+def _cmd_library(args) -> int:
+    from .data import generate_dataset, load_dataset
+    from .models import Quadrotor
+    from .warmstart import library_from_solutions, save_library
+
+    # The library is solved by the homotopies from the origin alone (no library: it is made
+    # from scratch), with every success verified.
+    generate_dataset(args.work, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
+                     progress=not args.no_progress,
+                     solve_kwargs={**_solver_options(args), "library": None})
+    data = load_dataset(args.work)
+    ok = data["success"]
+    library = library_from_solutions(Quadrotor(), data["x"][ok], data["lam"][ok], data["tf"][ok],
+                                     data["cost"][ok], n_nodes=args.n_nodes_stored)
+    out = save_library(args.out, library)
+    print(f"library of {library.size} landings ({int(ok.sum())}/{ok.size} solved) in {out}")
     return 0
 
 
@@ -166,6 +189,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--yaw-wrap", default="all", choices=("none", "predictor", "all"),
                        help="candidate homotopies that also get a copy marching the other way "
                             "round in yaw (default: all)")
+        p.add_argument("--library", default="default",
+                       help="solved landings for the fast path: 'default' (shipped), 'none' "
+                            "(homotopies from the origin only) or a file from `library`")
         p.add_argument("--rotated-yaw", default=None,
                        help="initial yaw angles (radians, comma-separated, or 'none') of the extra "
                             "candidates solved in turned Earth axes (default: pi/2,-pi/2)")
@@ -189,6 +215,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=int, default=32)
     solver_options(p)
     p.set_defaults(run=_cmd_dataset)
+
+    p = sub.add_parser("library", help="build the library of solved landings for the fast path")
+    p.add_argument("--out", default="landing_jax/warmstart/default_library.npz",
+                   help="output .npz (default: the library shipped in the package)")
+    p.add_argument("--work", default="results/library_src",
+                   help="dataset folder of the solved landings (made, resumably, if missing)")
+    p.add_argument("--n-paths", type=int, default=512, help="random initial states (default 512)")
+    p.add_argument("--seed", type=int, default=4242,
+                   help="the library's own seed (default 4242; no test or benchmark uses it)")
+    p.add_argument("--chunk-size", type=int, default=64)
+    p.add_argument("--n-nodes-stored", type=int, default=41, help="nodes per stored path")
+    solver_options(p)
+    p.set_defaults(run=_cmd_library)
 
     p = sub.add_parser("train-tf", help="train the t_f network on a dataset")
     p.add_argument("--dataset", required=True, help="folder written by `dataset`")
@@ -234,6 +273,11 @@ def _enable_compilation_cache() -> None:
 
 
 def main(argv=None) -> int:
+    import jax
+
+    # The CLI is an application: it solves in float64, the library's default precision, which
+    # importing landing_jax does not enable.
+    jax.config.update("jax_enable_x64", True)
     args = _parser().parse_args(argv)
     _enable_compilation_cache()
     try:

@@ -4,7 +4,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from helpers import running_cost_along
 
 from landing_jax.bvp import hermite_evaluate

@@ -354,6 +354,8 @@ def test_a_killed_process_leaves_a_dataset_that_resumes_to_the_uninterrupted_res
     script = textwrap.dedent(
         f"""
         import sys
+        import jax
+        jax.config.update("jax_enable_x64", True)
         sys.path.insert(0, {str(TESTS_DIR)!r})
         from test_dataset import FakeSolve
         from landing_jax.data import generate_dataset

@@ -10,7 +10,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import landing_jax  # noqa: F401  (float64)
 from landing_jax.control import MPC, ClosedLoop, default_weights, reference_from_costates
 from landing_jax.models import Quadrotor
 

@@ -4,7 +4,8 @@ One batch mixes a reference state and a state whose cheapest extremal only a yaw
 homotopy reaches with a NaN row and a singular-attitude row (and one more state needs the
 candidates in turned Earth axes): the bad rows fail alone with their
 reason, the good rows are solved, strictly checked, and at least as cheap as independent
-references (the SciPy indirect solutions, a direct method). The CLI test reuses the same compiled program (same options)."""
+references (the SciPy indirect solutions, a direct method). The CLI test reuses the same
+compiled program (same options)."""
 
 import os
 import subprocess
@@ -20,7 +21,9 @@ import landing_jax
 from landing_jax import Status
 from landing_jax.cli import main
 
-OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default")
+#: The full pipeline (the homotopies from the origin) alone: the fast path through the library
+#: has its own specification (tests/test_warmstart.py).
+OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default", library=None)
 REFERENCE_ROW = 3  # moderate altitude, t_f* about 17 s
 #: A state of S0 (sample 24 of `sample_initial_states(jax.random.key(2024), 1000)`) with psi0
 #: near -pi. Marching straight to it reaches the extremal that turns +3.32 rad in yaw (cost
@@ -144,7 +147,8 @@ def test_cli_solve_writes_the_documented_arrays_in_input_order(tmp_path, batch, 
     np.save(tmp_path / "in.npy", batch)
     out = tmp_path / "out.npz"
     rc = main(["solve", "--x0", str(tmp_path / "in.npy"), "--out", str(out), "--batch-size", "4",
-               "--n-steps", "30", "--n-nodes", "81", "--n-times", "20", "--no-progress"])
+               "--n-steps", "30", "--n-nodes", "81", "--n-times", "20", "--library", "none",
+               "--no-progress"])
     assert rc == 0
     with np.load(out) as f:
         np.testing.assert_array_equal(f["x0"], batch)
@@ -204,6 +208,7 @@ def test_jax_grad_of_the_total_cost_gives_the_initial_costates(batch, solution):
 
 SHARDED_SCRIPT = """
 import sys, numpy as np, jax
+jax.config.update("jax_enable_x64", True)
 import landing_jax
 assert len(jax.devices()) == 2, jax.devices()
 sol = landing_jax.solve_sharded(np.load(sys.argv[1]), **eval(sys.argv[3]))

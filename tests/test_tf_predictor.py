@@ -21,6 +21,7 @@ from landing_jax.tf_predictor import (
     ConstantTfPredictor,
     LinearTfPredictor,
     MLPTfPredictor,
+    _io,
     default_predictor,
     fit_linear,
     load_predictor,
@@ -29,7 +30,6 @@ from landing_jax.tf_predictor import (
     tf_features,
     train_mlp,
 )
-from landing_jax.tf_predictor import _io
 
 
 def _rmse(a, b) -> float:

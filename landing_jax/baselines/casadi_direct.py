@@ -142,7 +142,7 @@ def _skew(ca, w):
     return ca.blockcat([[0, r, -q], [-r, 0, p], [q, -p, 0]])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def model_functions(params=DEFAULT_PARAMS):
     """Return CasADi Functions ``(f, L)``: ``f(x (12), u (4)) -> x' (12)`` and
     ``L(x, u) -> 1 + |u - u_d|^2`` (scalar), mirroring ``landing_jax.models.Quadrotor``."""
@@ -317,12 +317,18 @@ def best_direct(
 
 def dynamics_mismatch(n: int = 100, seed: int = 0, params=DEFAULT_PARAMS) -> float:
     """Return the largest absolute difference between the CasADi dynamics and running cost and
-    those of ``landing_jax.models.Quadrotor()`` (float64) at `n` random states and controls
-    (``|phi|, |theta| < 1.2``), a float."""
+    those of ``landing_jax.models.Quadrotor()`` (float64: enable it with
+    ``jax.config.update("jax_enable_x64", True)``; in float32 the mismatch is round-off, about
+    1e-6, and this warns) at `n` random states and controls (``|phi|, |theta| < 1.2``), a float."""
+    import warnings
+
     import jax
 
-    import landing_jax  # noqa: F401  (enables float64)
     from landing_jax.models import Quadrotor
+
+    if not jax.config.jax_enable_x64:
+        warnings.warn("dynamics_mismatch runs in float32 because JAX's x64 mode is off; enable it with "
+                      'jax.config.update("jax_enable_x64", True)', UserWarning, stacklevel=2)
 
     rng = np.random.default_rng(seed)
     scale = np.array([10, 10, 50, 2, 2, 2, 1.2, 1.2, np.pi, 1, 1, 1], dtype=float)

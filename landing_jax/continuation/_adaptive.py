@@ -18,10 +18,10 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..bvp import CollocationSolver
-from ..ocp import LandingArgs, PontryaginBVP
 from .._compaction import compacting_while_loop, compaction_sizes
 from .._tree import where_batch as _where
+from ..bvp import CollocationSolver
+from ..ocp import LandingArgs, PontryaginBVP
 from ._marching import MarchResult, initial_carry, straight_guess
 
 

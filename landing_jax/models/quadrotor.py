@@ -143,8 +143,8 @@ class Quadrotor(AbstractOptimalControlProblem):
 
     def rotor_matrix(self) -> Float[Array, "4 4"]:
         """Return E with u = E F for rotor thrusts F = (F1, F2, F3, F4)."""
-        l, c = self.arm_length, self.torque_coefficient
-        return jnp.array([[1, 1, 1, 1], [0, l, 0, -l], [-l, 0, l, 0], [c, -c, c, -c]], dtype=float)
+        arm, c = self.arm_length, self.torque_coefficient
+        return jnp.array([[1, 1, 1, 1], [0, arm, 0, -arm], [-arm, 0, arm, 0], [c, -c, c, -c]], dtype=float)
 
     def rotor_thrusts(self, u: Float[Array, "*batch 4"]) -> Float[Array, "*batch 4"]:
         """Return F = E^-1 u, the individual rotor thrusts, for controls of shape (..., 4)."""

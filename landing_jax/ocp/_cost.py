@@ -7,13 +7,16 @@ Gauss-Legendre on each mesh interval (order 6, above the interpolant's own order
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ..bvp import hermite_evaluate
 from ._pmp import PontryaginSystem
 
-_GAUSS_NODES = jnp.array([-0.7745966692414834, 0.0, 0.7745966692414834])
-_GAUSS_WEIGHTS = jnp.array([5.0, 8.0, 5.0]) / 9.0
+# NumPy float64, cast to the solve's dtype at use: a jnp array made at import would take the
+# precision in force at import (float32 unless the user enabled x64 before importing).
+_GAUSS_NODES = np.array([-0.7745966692414834, 0.0, 0.7745966692414834])
+_GAUSS_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 9.0
 
 
 def _running_cost(pmp: PontryaginSystem, y):
@@ -29,8 +32,8 @@ def interval_integrals(pmp: PontryaginSystem, tau: Float[Array, " N"], y: Float[
     mid, half = 0.5 * (a + b), 0.5 * (b - a)
     nodes = mid[:, None] + half[:, None] * _GAUSS_NODES.astype(tau.dtype)
     values = hermite_evaluate(tau, y, f, nodes.ravel())[0]
-    l = jax.vmap(lambda z: _running_cost(pmp, z))(values).reshape(nodes.shape)
-    return half * (l @ _GAUSS_WEIGHTS.astype(tau.dtype))
+    running = jax.vmap(lambda z: _running_cost(pmp, z))(values).reshape(nodes.shape)
+    return half * (running @ _GAUSS_WEIGHTS.astype(tau.dtype))
 
 
 def path_cost(pmp: PontryaginSystem, tau: Float[Array, " N"], y: Float[Array, "N 24"],

@@ -103,7 +103,7 @@ class PontryaginSystem(eqx.Module):
         gives every block; this is several times cheaper than `jax.jacfwd(canonical_rhs)`,
         which would differentiate through the computation of u* itself.
         """
-        n, m = self.n_state, self.ocp.n_control
+        n = self.n_state
         x, lam = y[:n], y[n:]
         u = self.optimal_control(x, lam)
 

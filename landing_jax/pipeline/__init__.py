@@ -1,11 +1,14 @@
 """The paper's method end to end: `solve(x0)` for one state or a batch."""
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike
 
+from ._cascade import solve_cascade
 from ._pipeline import LandingPipeline, default_pipeline
 from ._solution import LandingSolution
 
@@ -17,8 +20,32 @@ def _run(pipeline: LandingPipeline, x0):
     return pipeline(x0)
 
 
+def _warn_if_float32_fallback(x0) -> None:
+    """Warn when x0 is float64 NumPy data or Python numbers that JAX, with x64 disabled, would
+    silently turn into float32 (and so solve in float32)."""
+    if jax.config.jax_enable_x64 or isinstance(x0, jax.Array):
+        return
+    if isinstance(x0, (np.ndarray, np.generic)):
+        lossy = x0.dtype == np.float64
+    else:  # Python data (numbers, lists): double precision, cast to float64 under x64
+        try:
+            lossy = np.asarray(x0).dtype.kind in "fiu"
+        except Exception:  # noqa: BLE001 - jnp.asarray below raises the proper error
+            return
+    if lossy:
+        warnings.warn(
+            "x0 is float64 data but JAX's x64 mode is disabled, so landing_jax solves it in float32. "
+            "float64 is the library's default precision: enable it with "
+            'jax.config.update("jax_enable_x64", True) at the start of the program (or pass float32 '
+            "x0 to solve in single precision deliberately).",
+            UserWarning,
+            stacklevel=4,
+        )
+
+
 def _validated_x0(x0: ArrayLike):
     """Return x0 as a floating (B, 12) array; raise ValueError for any other shape."""
+    _warn_if_float32_fallback(x0)
     x0 = jnp.asarray(x0)
     if not jnp.issubdtype(x0.dtype, jnp.floating):
         x0 = x0.astype(float)
@@ -87,7 +114,13 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
     """
     x0 = _validated_x0(x0)
     batch = x0.shape[0]
-    solution = _run(_resolve_pipeline(pipeline, options), pad_rows(x0, bucket_size(batch)))
+    pipeline = _resolve_pipeline(pipeline, options)
+    padded = pad_rows(x0, bucket_size(batch))
+    if isinstance(x0, jax.core.Tracer):
+        # Under a transformation the host-side cascade cannot look at the results.
+        solution = _run(pipeline, padded)
+    else:
+        solution = solve_cascade(pipeline, padded)
     return jax.tree.map(lambda a: a[:batch], solution)
 
 

@@ -27,12 +27,21 @@ from .._tree import where_batch
 from ..bvp import CollocationSolver, implicit_solution
 from ..bvp._collocation import _rhs_on
 from ..bvp._mesh import hermite_evaluate
+from ..continuation import (
+    AdaptiveMarch,
+    WarmMarch,
+    adaptive_march,
+    geometric_schedule,
+    space_march,
+    uniform_schedule,
+    warm_march,
+)
 from ..continuation._algorithms import require_positive_final_time
-from ..continuation import AdaptiveMarch, adaptive_march, geometric_schedule, space_march, uniform_schedule
 from ..models import Quadrotor
 from ..models.quadrotor import in_initial_set
 from ..ocp import LandingArgs, PontryaginBVP, cost_to_go, path_cost
 from ..tf_predictor import AbstractTfPredictor, ConstantTfPredictor
+from ..warmstart import LandingLibrary
 from ._solution import LandingSolution
 
 #: The default `rotated_yaw` candidates: initial yaw turned to +-pi/2. With them the 30 states
@@ -74,6 +83,11 @@ class LandingPipeline(eqx.Module):
     - `refine_fraction`: size of the sub-batch re-solved on a twice finer mesh when the error
       estimate of the final solve is above tol (as a fraction of the candidate batch).
     - `n_times`: samples per path of the returned trajectories, uniform in [0, t_f].
+    - `library`: solved landings for the fast path (`warm_call`); None for none.
+      `landing_jax.solve` runs `warm_call` first and `__call__` (the homotopies from the
+      origin) only on the rows it fails.
+    - `warm_neighbours`: candidates per state in `warm_call` (the nearest library landings).
+    - `warm_nodes`: mesh nodes of the warm march; `warm_control`: its step control.
     """
 
     model: Quadrotor
@@ -93,6 +107,10 @@ class LandingPipeline(eqx.Module):
     bc_tol: float = eqx.field(static=True, default=1e-6)
     n_times: int = eqx.field(static=True, default=100)
     refine_fraction: float = eqx.field(static=True, default=0.125)
+    library: LandingLibrary | None = None
+    warm_neighbours: int = eqx.field(static=True, default=2)
+    warm_nodes: int = eqx.field(static=True, default=41)
+    warm_control: WarmMarch = WarmMarch(first_step=0.5)
 
     def __check_init__(self):
         if self.yaw_wrap not in ("none", "predictor", "all"):
@@ -165,12 +183,9 @@ class LandingPipeline(eqx.Module):
         march_x0, _ = model.rotated_about_vertical(cand_x0, jnp.zeros_like(cand_x0), cand_turn)
 
         fixed = PontryaginBVP(this.model, free_time=False)
-        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
-        free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
         cand_x0_d = jnp.tile(safe_x0_d, (n_cand, 1))
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians)
-        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
 
         if self.schedule == "adaptive":
             march = adaptive_march(march_solver, fixed, march_x0, cand_tf, self.n_nodes,
@@ -179,11 +194,72 @@ class LandingPipeline(eqx.Module):
         else:
             march = space_march(march_solver, fixed, march_x0, cand_tf, self._schedule(),
                                 self.n_nodes, active=cand_valid)
+        return self._finish(x0, in_status, march.solution, march.reached, march_x0, cand_tf,
+                            cand_turn, cand_x0_d, cand_valid, march.iterations, march.steps,
+                            fast_path=False)
+
+    def warm_call(self, x0: Float[Array, "B 12"]) -> LandingSolution:
+        """Solve from each row of x0 by warm starts from the pipeline's `library` alone.
+
+        Each x0 gets `warm_neighbours` candidates: its nearest library landings, turned about
+        the vertical to x0's initial yaw and continued to x0 by the warm march on a mesh of
+        `warm_nodes` nodes; then the same free-time solve, refinement, strict checks and
+        choice of the cheapest candidate as `__call__`. Rows it fails are failures here
+        (`landing_jax.solve` re-solves them with `__call__`). `candidate` is the neighbour's
+        rank."""
+        if self.library is None:
+            raise ValueError("warm_call needs a pipeline with a library")
+        batch = x0.shape[0]
+        dtype = x0.dtype
+        in_status = self.input_status(x0)
+        valid = in_status == Status.SUCCESS
+        safe_x0_d = jnp.where(valid[:, None], x0, jnp.zeros(12, dtype).at[2].set(10.0))
+        model = _as_dtype(self.model, dtype)
+        this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
+        safe_x0 = jax.lax.stop_gradient(safe_x0_d)
+        k = self.warm_neighbours
+        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        # Candidate-major rows, as in `__call__`: row c * B + b is x0 b's c-th nearest landing.
+        index = this.library.nearest(this.model, safe_x0, k).T.reshape(-1)
+        cand_x0 = jnp.tile(safe_x0, (k, 1))
+        tau = jnp.linspace(0.0, 1.0, self.warm_nodes, dtype=dtype)
+        x_start, y, tf = this.library.warm_starts(this.model, free.pmp, cand_x0, index, tau)
+        march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
+                                         max_jacobians=self.march_max_jacobians,
+                                         max_mesh_refinements=0)
+        cand_valid = jnp.tile(valid, k)
+        march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
+                           cand_x0, self.warm_control, active=cand_valid)
         guess = march.solution
-        sol = final_solver.solve(free, guess.tau, guess.y, cand_tf[:, None],
-                                 LandingArgs(march_x0, cand_tf), active=march.reached)
+        # Onto the final mesh: the march's coarse mesh is for warm starts only.
+        fine_tau = jnp.linspace(0.0, 1.0, self.n_nodes, dtype=dtype)
+        fine_y = jax.vmap(lambda t, y_, f_: hermite_evaluate(t, y_, f_, fine_tau)[0])(
+            guess.tau, guess.y, guess.f)
+        guess = eqx.tree_at(lambda g: (g.tau, g.y), guess,
+                            (jnp.tile(fine_tau, (k * batch, 1)), fine_y))
+        cand_tf = guess.p[:, 0]
+        zero_turn = jnp.zeros(k * batch, dtype)
+        return self._finish(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
+                            jnp.tile(safe_x0_d, (k, 1)), cand_valid, march.iterations,
+                            march.steps, fast_path=True)
+
+    def _finish(self, x0, in_status, guess, reached, march_x0, cand_tf, cand_turn, cand_x0_d,
+                cand_valid, march_iterations, march_steps, fast_path: bool) -> LandingSolution:
+        """The free-time solve from each candidate's guess, refinement, strict checks, and the
+        cheapest verified candidate per x0 (candidate-major rows of C * B)."""
+        batch = x0.shape[0]
+        dtype = x0.dtype
+        n_cand = cand_tf.shape[0] // batch
+        model = _as_dtype(self.model, dtype)
+        this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
+        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
+        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
+        guess_p = cand_tf[:, None] if guess.p.shape[1] == 0 else guess.p
+        sol = final_solver.solve(free, guess.tau, guess.y, guess_p,
+                                 LandingArgs(march_x0, cand_tf), active=reached)
         sol = require_positive_final_time(sol)
-        status = jnp.where(march.reached, sol.status, Status.CONTINUATION_FAILED)
+        status = jnp.where(reached, sol.status, Status.CONTINUATION_FAILED)
 
         # Paths whose only fault is the error estimate get a second solve on a mesh of 2N - 1
         # nodes (each interval halved), in a compacted sub-batch: static shapes, small cost.
@@ -253,9 +329,10 @@ class LandingPipeline(eqx.Module):
             cost_to_go=masked(take(out["ctg"])),
             in_initial_set=in_initial_set(jax.lax.stop_gradient(x0)),
             error=error[pick],
-            iterations=iterations[pick] + march.iterations[pick],
-            homotopy_steps=march.steps[pick],
+            iterations=iterations[pick] + march_iterations[pick],
+            homotopy_steps=march_steps[pick],
             candidate=jnp.where(success, best, -1).astype(jnp.int32),
+            fast_path=success & fast_path,
         )
 
     def _summarise(self, bvp, tau, y, p, f, status, s):
@@ -310,9 +387,19 @@ def default_pipeline(**options) -> LandingPipeline:
     """Return the shipped default pipeline (options override its fields).
 
     `tf_predictor` may be a predictor, "default" (the shipped network), "linear" (the
-    reference least-squares fit) or the path of a saved predictor.
+    reference least-squares fit) or the path of a saved predictor. `library` may be a
+    `LandingLibrary`, "default" (the shipped one), None (no fast path) or the path of a
+    saved library.
     """
     from ..tf_predictor import default_predictor, load_predictor, reference_linear_predictor
+    from ..warmstart import default_library, load_library
+
+    library = options.pop("library", "default")
+    if isinstance(library, str) and library == "default":
+        library = default_library()
+    elif isinstance(library, str):
+        library = load_library(library)
+    options["library"] = library
 
     predictor = options.pop("tf_predictor", None)
     if predictor is None or predictor == "default":

@@ -27,7 +27,10 @@ class LandingSolution(eqx.Module):
     - `error` (B,): the collocation error estimate; `iterations` (B,): Newton iterations in all
       solves; `homotopy_steps` (B,): continuation steps used; `candidate` (B,): which candidate
       homotopy gave the kept extremal (the order of `LandingPipeline`'s march_times, the
-      predictor's t_f, then the yaw-wrapped copies, then the `rotated_yaw` candidates).
+      predictor's t_f, then the yaw-wrapped copies, then the `rotated_yaw` candidates; for a
+      row solved by the fast path, the rank of the library neighbour it was continued from).
+    - `fast_path` (B,): the row was solved by warm starts from the library (no homotopy from
+      the origin); None where unknown.
     """
 
     x0: Float[Array, "B 12"]
@@ -46,6 +49,7 @@ class LandingSolution(eqx.Module):
     iterations: Int[Array, " B"]
     homotopy_steps: Int[Array, " B"]
     candidate: Int[Array, " B"]
+    fast_path: Bool[Array, " B"] | None = None
 
     @property
     def reasons(self) -> list[str]:

@@ -43,13 +43,15 @@ class VerifiedLanding(eqx.Module):
 
 
 def _fields(module) -> dict[str, np.ndarray]:
-    return {f.name: np.array(getattr(module, f.name)) for f in dataclasses.fields(module)}
+    """Return NumPy copies of the fields of `module` that are set (not None)."""
+    return {f.name: np.array(getattr(module, f.name)) for f in dataclasses.fields(module)
+            if getattr(module, f.name) is not None}
 
 
 def _rebuild(cls, module_or_fields):
     """Return `cls` built from NumPy copies of the fields (of a module, or a dict of them)."""
     fields = module_or_fields if isinstance(module_or_fields, dict) else _fields(module_or_fields)
-    return cls(**{f.name: fields[f.name] for f in dataclasses.fields(cls)})
+    return cls(**{f.name: fields[f.name] for f in dataclasses.fields(cls) if f.name in fields})
 
 
 def solve_chunked(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,

@@ -111,9 +111,10 @@ def load_predictor(path: str | os.PathLike) -> AbstractTfPredictor:
                 raise ValueError("not a landing_jax.tf_predictor file")
             if header.get("version") != VERSION:
                 raise ValueError(f"unsupported version {header.get('version')!r}")
-            like = _skeleton(
-                header["class"], header["hyperparameters"], np.dtype(header["dtype"])
-            )
+            # The file's dtype as JAX holds it now: a float64 file loads as float32 when x64
+            # is disabled (without asking JAX for float64, which would warn).
+            dtype = jax.dtypes.canonicalize_dtype(np.dtype(header["dtype"]))
+            like = _skeleton(header["class"], header["hyperparameters"], dtype)
             predictor = eqx.tree_deserialise_leaves(f, like)
             if f.read(1):
                 raise ValueError("trailing data after the arrays")

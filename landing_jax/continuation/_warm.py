@@ -1,0 +1,177 @@
+"""Warm marching: continue a solved free-time landing from a nearby state to x0.
+
+Given an extremal of the free-time problem from x_start (for example a solved landing turned
+about the vertical so that its initial yaw is x0's), march the free-time problem along
+x_s = x_start + s (x0 - x_start) from s = 0 to s = 1. The first trial goes all the way
+(s = `first_step`); a converged trial that took few Newton iterations doubles the path's step,
+a failed one restores the last converged solution and halves it. A path stops when it reaches
+s = 1, or fails when its step falls below `min_step` or it has used `max_trials` trials.
+
+Each trial starts from the tangent (Euler) predictor z + ds dz/ds rather than from z: the
+residual G(z, s) depends on s only through the initial condition y_0[:n] = x_s, so
+dz/ds = G_z^-1 (x0 - x_start, 0, ..., 0) is one substitution with the factorised Newton matrix
+that the last converged solve leaves behind. Newton then starts O(ds^2) from the solution
+instead of O(ds). Before the march the given extremal is solved once at s = 0 on the solver's
+mesh (it was resampled onto it), which also provides that factorisation.
+
+Why the free-time problem and not the fixed-time one of the paper's march: the start is
+already an exact free-time extremal, and t_f moves with x0 (it is a smooth function of x0 on
+one extremal branch), so no separate t_f guess is needed and every step's solution is a
+landing from x_s.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from .._compaction import compacting_while_loop, compaction_sizes
+from .._status import Status
+from .._tree import where_batch as _where
+from ..bvp import BVPSolution, CollocationSolver
+from ..bvp import _staircase as staircase
+from ..ocp import LandingArgs, PontryaginBVP
+from ._marching import MarchResult
+
+
+class WarmMarch(eqx.Module):
+    """Step-size control of the warm march (see the module docstring)."""
+
+    first_step: float = 1.0
+    grow: float = 2.0
+    shrink: float = 0.5
+    min_step: float = 1.0 / 32.0
+    fast_iterations: int = 4
+    max_trials: int = eqx.field(static=True, default=12)
+    # Intermediate solutions are warm starts only: a trial whose Newton iteration converged
+    # counts as a success even where the error estimate is above the solver's tolerance (the
+    # final solve on the full mesh is checked strictly).
+    converged_is_enough: bool = eqx.field(static=True, default=True)
+    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
+    min_compacted_batch: int = eqx.field(static=True, default=8)
+
+
+class _WarmState(eqx.Module):
+    x_start: Float[Array, "B n"]
+    x_target: Float[Array, "B n"]
+    sol: BVPSolution
+    has_lu: Bool[Array, " B"]  # `sol.lu` is a factorisation on `sol`'s mesh
+    s: Float[Array, " B"]  # last converged s
+    step: Float[Array, " B"]
+    running: Bool[Array, " B"]
+    reached: Bool[Array, " B"]
+    failed_step: Int[Array, " B"]
+    failed_status: Int[Array, " B"]
+    trials: Int[Array, " B"]
+    iterations: Int[Array, " B"]
+    jacobians: Int[Array, " B"]
+
+
+def warm_march(
+    solver: CollocationSolver,
+    bvp: PontryaginBVP,
+    x_start: Float[Array, "B n"],
+    tau: Float[Array, "B N"],
+    y: Float[Array, "B N m"],
+    tf: Float[Array, " B"],
+    x_target: Float[Array, "B n"],
+    control: WarmMarch = WarmMarch(),
+    active: Bool[Array, " B"] | None = None,
+) -> MarchResult:
+    """March the free-time problem from the extremal (tau, y, tf) at x_start to x_target.
+
+    **Arguments:**
+    - `solver`: the collocation solver of each trial (a loose tolerance is enough: the result
+      is a warm start for the final solve).
+    - `bvp`: the free-time Pontryagin BVP.
+    - `x_start`: (B, n) initial states of the given extremals.
+    - `tau`, `y`, `tf`: the extremals, on meshes of N nodes, with their final times.
+    - `x_target`: (B, n) the states to reach.
+    - `control`: step-size control.
+    - `active`: (B,) rows to march (default all).
+
+    **Returns:**
+    A `MarchResult` whose solution is at x_target where `reached`; `steps` counts trials.
+    """
+    if not bvp.free_time:
+        raise ValueError("warm_march continues free-time extremals; pass a free-time BVP")
+    batch = x_start.shape[0]
+    dtype = x_start.dtype
+    p = tf.astype(dtype)[:, None]
+    active = jnp.ones(batch, bool) if active is None else active
+    start = solver.solve(bvp, tau, y, p, LandingArgs(x_start, tf), active=active)
+    polished = _accepted(start, control)
+    start = _where(polished, start, eqx.tree_at(lambda s: (s.tau, s.y, s.p), start, (tau, y, p)))
+    zeros = jnp.zeros(batch, jnp.int32)
+    state = _WarmState(
+        x_start=x_start,
+        x_target=x_target,
+        sol=start,
+        has_lu=polished,
+        s=jnp.zeros(batch, dtype),
+        step=jnp.full(batch, control.first_step, dtype),
+        running=active,
+        reached=jnp.zeros(batch, bool),
+        failed_step=zeros - 1,
+        failed_status=zeros,
+        trials=zeros,
+        iterations=start.iterations,
+        jacobians=start.jacobians,
+    )
+    n = bvp.n_state
+    n_int = tau.shape[1] - 1
+    n_right = n + bvp.n_params - bvp.n_left
+
+    def tangent(lu, dx):
+        zero = jnp.zeros((n_int, n + bvp.n_params), dx.dtype)
+        dz = staircase.solve(lu, dx, zero, jnp.zeros(n_right, dx.dtype))
+        return dz[:, :n], dz[0, n:]
+
+    def body(c: _WarmState) -> _WarmState:
+        s_try = jnp.minimum(1.0, c.s + c.step)
+        prev = c.sol
+        dx = c.x_target - c.x_start
+        x_s = c.x_start + s_try[:, None] * dx
+        dy, dp = jax.vmap(tangent)(prev.lu, dx)
+        ds = s_try - c.s
+        # Without a factorisation (a start that did not polish) the trial starts from z itself.
+        y_guess = _where(c.has_lu, prev.y + ds[:, None, None] * dy, prev.y)
+        p_guess = _where(c.has_lu, prev.p + ds[:, None] * dp, prev.p)
+        sol = solver.solve(bvp, prev.tau, y_guess, p_guess, LandingArgs(x_s, p_guess[:, 0]),
+                           lu=prev.lu, lu_valid=c.has_lu, active=c.running)
+        run = c.running
+        ok = run & _accepted(sol, control) & (sol.p[:, 0] > 0)
+        fast = sol.iterations <= control.fast_iterations
+        step = jnp.where(ok & fast, c.step * control.grow, c.step)
+        step = jnp.where(run & ~ok, c.step * control.shrink, step)
+        trials = c.trials + run
+        reached = c.reached | (ok & (s_try >= 1.0))
+        gave_up = run & ~ok & ((step < control.min_step) | (trials >= control.max_trials))
+        gave_up = gave_up | (run & ok & ~reached & (trials >= control.max_trials))
+        return _WarmState(
+            x_start=c.x_start,
+            x_target=c.x_target,
+            sol=_where(ok, sol, prev),
+            # A failed trial's factorisation is at a state that was not reached: keep the old.
+            has_lu=c.has_lu | ok,
+            s=jnp.where(ok, s_try, c.s),
+            step=step,
+            running=run & ~reached & ~gave_up,
+            reached=reached,
+            failed_step=jnp.where(gave_up, trials - 1, c.failed_step),
+            failed_status=jnp.where(gave_up, sol.status, c.failed_status),
+            trials=trials,
+            iterations=c.iterations + jnp.where(run, sol.iterations, 0),
+            jacobians=c.jacobians + jnp.where(run, sol.jacobians, 0),
+        )
+
+    sizes = compaction_sizes(batch, control.compaction, control.min_compacted_batch)
+    c = compacting_while_loop(lambda c: c.running, body, state, sizes)
+    return MarchResult(c.sol, c.reached, c.failed_step, c.failed_status, c.trials, c.iterations,
+                       c.jacobians)
+
+
+def _accepted(sol: BVPSolution, control: WarmMarch) -> Bool[Array, " B"]:
+    if control.converged_is_enough:
+        return sol.success | (sol.status == Status.TOLERANCE_NOT_MET)
+    return sol.success

@@ -1,0 +1,67 @@
+"""The cascade: warm starts from the library first, the homotopies from the origin after.
+
+The fast path (`LandingPipeline.warm_call`) solves the whole batch; only the rows it fails
+(other than bad input, which fails alone either way) go, gathered into sub-batches of one
+fixed size, to the full pipeline (`LandingPipeline.__call__`), whose program is compiled only
+when some batch needs it. So reliability cannot fall below the full pipeline's, and each row
+says which path solved it (`LandingSolution.fast_path`).
+
+This is host-side orchestration between two compiled programs: it needs concrete x0. Under a
+JAX transformation (`jax.grad`, `jax.jit`) `landing_jax.solve` runs the full pipeline alone.
+"""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._status import Status
+from ._pipeline import LandingPipeline
+from ._solution import LandingSolution
+
+
+@eqx.filter_jit
+def _run_full(pipeline: LandingPipeline, x0):
+    return pipeline(x0)
+
+
+@eqx.filter_jit
+def _run_warm(pipeline: LandingPipeline, x0):
+    return pipeline.warm_call(x0)
+
+
+def fallback_size(batch: int) -> int:
+    """Return the sub-batch size of the fallback for a batch of `batch` rows (a fixed size per
+    batch size, so that one compiled fallback program serves any number of failed rows)."""
+    return min(batch, max(4, batch // 8))
+
+
+def _with_fast_path(solution: LandingSolution, value) -> LandingSolution:
+    flag = jnp.broadcast_to(jnp.asarray(value), solution.success.shape) & solution.success
+    return eqx.tree_at(lambda s: s.fast_path, solution, flag, is_leaf=lambda x: x is None)
+
+
+def solve_cascade(pipeline: LandingPipeline, x0) -> LandingSolution:
+    """Return the `LandingSolution` of the padded batch x0 (B, 12): `warm_call` on every row,
+    then `__call__` on the rows it failed, in sub-batches of `fallback_size(B)` rows."""
+    if pipeline.library is None:
+        return _with_fast_path(_run_full(pipeline, x0), False)
+    fast = _with_fast_path(_run_warm(pipeline, x0), True)
+    status = np.asarray(fast.status)
+    bad_input = (status == Status.INVALID_INPUT) | (status == Status.SINGULAR_ATTITUDE)
+    redo = np.flatnonzero((status != Status.SUCCESS) & ~bad_input)
+    if redo.size == 0:
+        return fast
+    size = fallback_size(x0.shape[0])
+    x0 = jnp.asarray(x0)
+    solution = fast
+    for start in range(0, redo.size, size):
+        rows = redo[start : start + size]
+        sub = x0[np.concatenate([rows, np.repeat(rows[-1:], size - rows.size)])]
+        # Without its library the full pipeline is one program whatever library the fast path
+        # used (the library's arrays are inputs of the program, and their shape is static).
+        slow = _with_fast_path(_run_full(dataclasses.replace(pipeline, library=None), sub), False)
+        solution = jax.tree.map(lambda a, b: a.at[rows].set(b[: rows.size]), solution, slow)
+    return solution
