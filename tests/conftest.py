@@ -39,7 +39,8 @@ def jax_cache_dir() -> Path:
 def _group(item) -> str:
     """The pytest-xdist group of a test (`--dist loadgroup`): one worker runs a whole group.
 
-    The notebooks solve with the programs tests/test_pipeline.py compiles, so they share its
+    The notebooks solve with the programs tests/test_pipeline.py and tests/test_warmstart.py
+    compile, so they share their
     group and run after it, loading those programs from the compilation cache instead of
     compiling them at the same time on the other worker. The sharded test compiles its own
     program in a subprocess, so it goes to the other worker, late enough that the pipeline
@@ -47,7 +48,7 @@ def _group(item) -> str:
     own (its module-scoped fixtures are then computed once)."""
     if item.path.name == "test_pipeline.py" and "sharded" in item.name:
         return "sharded"
-    if item.path.name in ("test_pipeline.py", "test_notebooks.py"):
+    if item.path.name in ("test_pipeline.py", "test_warmstart.py", "test_notebooks.py"):
         return "pipeline"
     return item.path.name
 

@@ -1,5 +1,6 @@
 """The paper's method end to end: `solve(x0)` for one state or a batch."""
 
+import dataclasses
 import warnings
 
 import equinox as eqx
@@ -117,8 +118,9 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
     pipeline = _resolve_pipeline(pipeline, options)
     padded = pad_rows(x0, bucket_size(batch))
     if isinstance(x0, jax.core.Tracer):
-        # Under a transformation the host-side cascade cannot look at the results.
-        solution = _run(pipeline, padded)
+        # Under a transformation the host-side cascade cannot look at the results. Without its
+        # library the full pipeline is the same program whatever library was given.
+        solution = _run(dataclasses.replace(pipeline, library=None), padded)
     else:
         solution = solve_cascade(pipeline, padded)
     return jax.tree.map(lambda a: a[:batch], solution)

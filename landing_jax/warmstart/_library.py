@@ -163,12 +163,12 @@ def load_library(path: str | os.PathLike) -> LandingLibrary:
     """Read a library written by `save_library`; raise ValueError if the file is not one."""
     try:
         with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in _KEYS if k not in data.files]
-            if missing:
-                raise ValueError(f"{path} is not a landing library (missing {missing})")
-            arrays = {k: np.asarray(data[k]) for k in _KEYS}
-    except (OSError, zipfile.BadZipFile, EOFError) as error:
+            arrays = {k: np.asarray(data[k]) for k in _KEYS if k in data.files}
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError) as error:
         raise ValueError(f"{path} is not a readable landing library: {error}") from error
+    missing = [k for k in _KEYS if k not in arrays]
+    if missing:
+        raise ValueError(f"{path} is not a landing library (missing {missing})")
     if int(arrays["format_version"]) != FORMAT_VERSION:
         raise ValueError(f"{path}: library format {int(arrays['format_version'])}, "
                          f"this version reads {FORMAT_VERSION}")

@@ -1,0 +1,121 @@
+"""The fast path: a library of solved landings, warm starts drawn from it, and the cascade.
+
+A library landing turned about the vertical is an extremal from its turned initial state; the
+neighbour lookup does not see yaw; a corrupt library file is refused with a clear error; and
+`landing_jax.solve` solves from the library first and re-solves with the full pipeline
+exactly the rows the fast path fails, so that reliability cannot fall."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import landing_jax
+from landing_jax import Status
+from landing_jax.bvp import residual
+from landing_jax.continuation import WarmMarch
+from landing_jax.models import Quadrotor, sample_initial_states
+from landing_jax.ocp import LandingArgs, PontryaginBVP
+from landing_jax.warmstart import default_library, load_library, save_library
+
+#: The full pipeline's options in tests/test_pipeline.py, so that the fallback reuses its program.
+OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default")
+
+
+@pytest.fixture(scope="module")
+def library():
+    return default_library()
+
+
+def test_the_shipped_library_holds_canonical_landings(library):
+    assert library.size >= 100
+    np.testing.assert_array_equal(np.asarray(library.x0[:, 8]), 0.0)  # initial yaw 0
+    assert np.all(np.asarray(library.tf) > 0) and np.all(np.isfinite(np.asarray(library.y)))
+
+
+def test_a_turned_library_landing_is_an_extremal_from_its_turned_initial_state(library):
+    model = Quadrotor()
+    bvp = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
+    index = jnp.array([0, 7, 42])
+    x0 = jnp.asarray(library.x0[index], jnp.float64).at[:, 8].set(jnp.array([1.2, -3.0, 2.5]))
+    tau = jnp.asarray(library.tau, jnp.float64)
+    x_start, y, tf = library.warm_starts(model, bvp.pmp, x0, index, tau)
+    np.testing.assert_allclose(np.asarray(x_start[:, 8]), np.asarray(x0[:, 8]), atol=1e-6)
+    for b in range(3):
+        res = residual(bvp, tau, y[b], tf[b:b + 1], LandingArgs(x_start[b], tf[b]))
+        # On the stored 41-node mesh the collocation defect is at the discretisation level of
+        # that mesh (h^4 of an 81-node solution resampled), and the terminal conditions hold
+        # to the float32 storage.
+        h = float(tau[1] - tau[0])
+        rel = np.max(1.5 * np.abs(np.asarray(res.interior)) / (h * (1 + np.abs(np.asarray(res.f_mid)))))
+        assert rel < 5e-2, rel
+        assert np.max(np.abs(np.asarray(res.bc_right))) < 1e-3
+        assert np.max(np.abs(np.asarray(res.bc_left))) == 0.0
+
+
+def test_the_nearest_landings_do_not_depend_on_yaw_or_the_turn_of_the_axes(library):
+    model = Quadrotor()
+    x0 = sample_initial_states(jax.random.key(99), 16)
+    turned, _ = model.rotated_about_vertical(x0, jnp.zeros_like(x0), jnp.linspace(-3.0, 3.0, 16))
+    np.testing.assert_array_equal(np.asarray(library.nearest(model, x0, 3)),
+                                  np.asarray(library.nearest(model, turned, 3)))
+
+
+def test_a_saved_library_loads_back_equal(library, tmp_path):
+    path = save_library(tmp_path / "lib.npz", library)
+    again = load_library(path)
+    for field in dataclasses.fields(library):
+        np.testing.assert_array_equal(np.asarray(getattr(again, field.name)),
+                                      np.asarray(getattr(library, field.name)))
+
+
+def test_a_corrupt_library_file_is_refused_with_a_clear_error(library, tmp_path):
+    (tmp_path / "garbage.npz").write_bytes(b"not a library")
+    with pytest.raises(ValueError, match="not a readable landing library"):
+        load_library(tmp_path / "garbage.npz")
+    np.savez(tmp_path / "partial.npz", x0=np.zeros((2, 12)))
+    with pytest.raises(ValueError, match="missing"):
+        load_library(tmp_path / "partial.npz")
+    fields = {f.name: np.asarray(getattr(library, f.name)) for f in dataclasses.fields(library)}
+    fields["y"] = fields["y"].copy()
+    fields["y"][3, 5, 2] = np.nan
+    np.savez(tmp_path / "nan.npz", format_version=1, **fields)
+    with pytest.raises(ValueError, match="non-finite"):
+        load_library(tmp_path / "nan.npz")
+    fields["y"] = fields["y"][:, :, :12]
+    fields["y"][...] = 0.0
+    np.savez(tmp_path / "shape.npz", format_version=1, **fields)
+    with pytest.raises(ValueError, match="shape"):
+        load_library(tmp_path / "shape.npz")
+
+
+@pytest.fixture(scope="module")
+def states():
+    x0 = np.array(sample_initial_states(jax.random.key(31), 4))
+    x0[2] = [14.0, -12.0, 112.0, 0.6, -0.2, 0.3, 0.5, -0.4, 2.0, 0.0, 0.0, 0.0]  # outside S0
+    x0[3, 5] = np.nan
+    return x0
+
+
+def test_solve_takes_the_fast_path_and_reports_it(states):
+    sol = landing_jax.solve(states, **OPTIONS)
+    assert sol.success[:3].all(), sol.reasons
+    assert sol.status[3] == Status.INVALID_INPUT and not sol.fast_path[3]
+    assert sol.fast_path[:2].all()  # states of S0, among the library's
+    assert not bool(sol.in_initial_set[2])
+    # The same extremal conditions as any solution: the independent check passes.
+    assert np.asarray(landing_jax.verify(sol).passed)[:3].all()
+
+
+def test_rows_the_fast_path_fails_are_solved_by_the_full_pipeline(states):
+    # A warm march allowed one tiny step cannot reach any x0, so every row must come from the
+    # fallback, equal to the full pipeline's own solve.
+    never = WarmMarch(first_step=1e-3, max_trials=1)
+    sol = landing_jax.solve(states, warm_control=never, **OPTIONS)
+    full = landing_jax.solve(states, library=None, **OPTIONS)
+    assert not np.asarray(sol.fast_path).any()
+    np.testing.assert_array_equal(np.asarray(sol.status), np.asarray(full.status))
+    np.testing.assert_allclose(np.asarray(sol.cost), np.asarray(full.cost), rtol=1e-12)
+    assert sol.success[:3].all()
