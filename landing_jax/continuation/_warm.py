@@ -42,12 +42,14 @@ class WarmMarch(eqx.Module):
     shrink: float = 0.5
     min_step: float = 1.0 / 32.0
     fast_iterations: int = 4
-    max_trials: int = eqx.field(static=True, default=12)
+    max_trials: int = eqx.field(static=True, default=24)
     # Intermediate solutions are warm starts only: a trial whose Newton iteration converged
     # counts as a success even where the error estimate is above the solver's tolerance (the
     # final solve on the full mesh is checked strictly).
     converged_is_enough: bool = eqx.field(static=True, default=True)
-    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
+    # The last running rows move to sub-batches of these fractions of the batch (most rows
+    # reach x0 in a few trials, a few need many: `compacting_while_loop`).
+    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25, 0.0625))
     min_compacted_batch: int = eqx.field(static=True, default=8)
 
 

@@ -59,7 +59,9 @@ def solve_cascade(pipeline: LandingPipeline, x0) -> LandingSolution:
     solution = fast
     for start in range(0, redo.size, size):
         rows = redo[start : start + size]
-        sub = x0[np.concatenate([rows, np.repeat(rows[-1:], size - rows.size)])]
+        # Padding rows are NaN: the pipeline reports them as bad input and never marches them,
+        # so a sub-batch with few real rows costs little more than those rows.
+        sub = jnp.concatenate([x0[rows], jnp.full((size - rows.size, x0.shape[1]), jnp.nan, x0.dtype)])
         # Without its library the full pipeline is one program whatever library the fast path
         # used (the library's arrays are inputs of the program, and their shape is static).
         slow = _with_fast_path(_run_full(dataclasses.replace(pipeline, library=None), sub), False)
