@@ -34,18 +34,22 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--out", default="results/final")
+    parser.add_argument("--library", default="default",
+                        help="library of solved landings for the fast path, or 'none'")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
+    options = {} if args.library == "default" else {
+        "library": None if args.library == "none" else args.library}
     parts, wall = [], 0.0
     for start in range(0, args.n, args.batch):
         chunk = x0[start : start + args.batch]
         n = chunk.shape[0]
         padded = landing_jax.pipeline.pad_rows(chunk, args.batch)
         t0 = time.perf_counter()
-        sol = landing_jax.solve(padded)
+        sol = landing_jax.solve(padded, **options)
         jax.block_until_ready(sol.tf)
         elapsed = time.perf_counter() - t0
         if start > 0:  # the first chunk includes compilation
@@ -57,7 +61,8 @@ def main(argv=None):
     verified_first = np.asarray(first_check.passed)[np.asarray(solution.success)]
     # Successes that fail the independent check are re-solved on a twice finer mesh; those
     # that fail again become VERIFICATION_FAILED failures (landing_jax.pipeline.refine_unverified).
-    result = landing_jax.pipeline.refine_unverified(solution, first_check, batch_size=args.batch)
+    result = landing_jax.pipeline.refine_unverified(solution, first_check, batch_size=args.batch,
+                                                    **options)
     sol, check = result.solution, result.verification
     reasons = sol.reasons
     rows = []
@@ -69,6 +74,7 @@ def main(argv=None):
             candidate=int(sol.candidate[i]), defect=float(check.defect[i]),
             landing_error=float(check.landing_error[i]), cost_rel_gap=float(check.cost_rel_gap[i]),
             verified=bool(check.passed[i]), refined=bool(result.refined[i]),
+            fast_path=bool(sol.fast_path[i]) if sol.fast_path is not None else False,
         )
         rows.append(row)
     fields = list(rows[0])
@@ -88,6 +94,7 @@ def main(argv=None):
         "verified_rate_of_successes": float(verified[success].mean()) if success.any() else float("nan"),
         "verified_before_refinement": f"{int(verified_first.sum())}/{verified_first.size}",
         "refined": int(result.refined.sum()),
+        "fast_path_rate": float(np.mean([r["fast_path"] for r in rows])),
         "max_defect": float(np.nanmax([r["defect"] for r in rows])),
         "max_landing_error": float(np.nanmax([r["landing_error"] for r in rows])),
         "max_cost_rel_gap": float(np.nanmax([r["cost_rel_gap"] for r in rows])),
