@@ -122,7 +122,8 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
         # library the full pipeline is the same program whatever library was given.
         solution = _run(dataclasses.replace(pipeline, library=None), padded)
     else:
-        solution = solve_cascade(pipeline, padded)
+        mesh = batch_mesh() if jax.local_device_count() > 1 else None
+        solution = solve_cascade(pipeline, padded, mesh)
     return jax.tree.map(lambda a: a[:batch], solution)
 
 
