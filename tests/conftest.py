@@ -46,7 +46,7 @@ def _group(item) -> str:
     program in a subprocess, so it goes to the other worker, late enough that the pipeline
     fixture it compares with is in the cache by then; every other module is a group of its
     own (its module-scoped fixtures are then computed once)."""
-    if item.path.name == "test_pipeline.py" and "sharded" in item.name:
+    if item.path.name in ("test_pipeline.py", "test_warmstart.py") and "sharded" in item.name:
         return "sharded"
     if item.path.name in ("test_pipeline.py", "test_warmstart.py", "test_notebooks.py"):
         return "pipeline"

@@ -6,6 +6,9 @@ neighbour lookup does not see yaw; a corrupt library file is refused with a clea
 exactly the rows the fast path fails, so that reliability cannot fall."""
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -119,3 +122,29 @@ def test_rows_the_fast_path_fails_are_solved_by_the_full_pipeline(states):
     np.testing.assert_array_equal(np.asarray(sol.status), np.asarray(full.status))
     np.testing.assert_allclose(np.asarray(sol.cost), np.asarray(full.cost), rtol=1e-12)
     assert sol.success[:3].all()
+
+
+SHARDED_SCRIPT = """
+import sys, numpy as np, jax
+jax.config.update("jax_enable_x64", True)
+import landing_jax
+assert len(jax.devices()) == 2, jax.devices()
+sol = landing_jax.solve(np.load(sys.argv[1]), **eval(sys.argv[3]))
+np.savez(sys.argv[2], **{k: np.asarray(getattr(sol, k)) for k in ("success", "status", "cost", "x", "fast_path")})
+"""
+
+
+def test_the_cascade_sharded_over_two_devices_equals_the_single_device_solve(states, tmp_path):
+    # `solve` splits each stage over the local devices when there are several (the CLI makes
+    # two host devices on a multi-core machine); XLA_FLAGS must be set before JAX starts.
+    np.save(tmp_path / "x0.npy", states)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    subprocess.run([sys.executable, "-c", SHARDED_SCRIPT, str(tmp_path / "x0.npy"),
+                    str(tmp_path / "out.npz"), repr(OPTIONS)], env=env, check=True, timeout=1500)
+    sharded = np.load(tmp_path / "out.npz")
+    single = landing_jax.solve(states, **OPTIONS)
+    for key in ("success", "status", "fast_path"):
+        np.testing.assert_array_equal(sharded[key], np.asarray(getattr(single, key)))
+    for key in ("cost", "x"):
+        np.testing.assert_allclose(sharded[key], np.asarray(getattr(single, key)), rtol=1e-9,
+                                   atol=1e-9, equal_nan=True)
