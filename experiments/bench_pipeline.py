@@ -20,7 +20,12 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+from landing_jax.cli import _use_host_devices
+
+# As the CLI does: two host devices on a multi-core machine (LANDING_JAX_HOST_DEVICES=1: one).
+_use_host_devices()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -106,6 +111,7 @@ def main(argv=None):
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "device": jax.devices()[0].platform,
+        "devices": len(jax.devices()),
     }
     print(f"landing_jax: {ours_s:.3f} s/path, success {out['success_rate']:.3f} (batch {args.batch})")
     print(f"scipy Alg.3: {scipy_s:.3f} s/path, success {out['scipy_success_rate']:.3f} "
