@@ -1,0 +1,80 @@
+"""The fast path alone (warm starts from the library, no fallback) on N uniform states of S0.
+
+    python experiments/fast_path.py --n 256 --neighbours 2 --max-trials 24
+
+Runs `LandingPipeline.warm_call` on `--n` states (seed 7, the states of bench_pipeline.py),
+once to compile and once timed, and reports the share of states it solves (every success
+strictly checked), the time per state, the warm march's trials and Newton iterations per kept
+candidate, and the failure reasons. One row of the lever table in docs/results.md per run.
+The last printed line is one JSON object; it is also written to `--out`.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from landing_jax.cli import _use_host_devices
+
+_use_host_devices()
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from landing_jax import status_messages  # noqa: E402
+from landing_jax.continuation import WarmMarch  # noqa: E402
+from landing_jax.models import sample_initial_states  # noqa: E402
+from landing_jax.pipeline import default_pipeline  # noqa: E402
+from landing_jax.pipeline._cascade import _stage  # noqa: E402
+from landing_jax.pipeline._sharding import batch_mesh  # noqa: E402
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--n", type=int, default=256)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--neighbours", type=int, default=2)
+    parser.add_argument("--max-trials", type=int, default=24)
+    parser.add_argument("--first-step", type=float, default=0.5)
+    parser.add_argument("--warm-nodes", type=int, default=41)
+    parser.add_argument("--library", default="default")
+    parser.add_argument("--out", default="results/fast_path.json")
+    args = parser.parse_args(argv)
+
+    pipeline = default_pipeline(library=args.library, warm_neighbours=args.neighbours,
+                                warm_nodes=args.warm_nodes,
+                                warm_control=WarmMarch(first_step=args.first_step,
+                                                       max_trials=args.max_trials))
+    mesh = batch_mesh() if jax.local_device_count() > 1 else None
+    x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
+    t0 = time.perf_counter()
+    jax.block_until_ready(_stage(pipeline, x0, True, mesh).tf)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sol = _stage(pipeline, x0.copy(), True, mesh)
+    jax.block_until_ready(sol.tf)
+    s_per_state = (time.perf_counter() - t0) / args.n
+    ok = np.asarray(sol.success)
+    out = {
+        "n": args.n, "neighbours": args.neighbours, "max_trials": args.max_trials,
+        "first_step": args.first_step, "warm_nodes": args.warm_nodes,
+        "library_size": pipeline.library.size, "devices": len(jax.devices()),
+        "fast_path_rate": float(ok.mean()), "s_per_state": s_per_state,
+        "mean_trials": float(np.asarray(sol.homotopy_steps)[ok].mean()),
+        "mean_iterations": float(np.asarray(sol.iterations)[ok].mean()),
+        "failures": {r: int(c) for r, c in zip(*np.unique(status_messages(np.asarray(sol.status))[~ok],
+                                                          return_counts=True))},
+        "compile_s": compile_s,
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
