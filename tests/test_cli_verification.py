@@ -1,7 +1,10 @@
 """`landing_jax.solve_verified` and `python -m landing_jax solve` verify every success
 independently; a success that fails the verification is re-solved on a twice finer mesh, and if
 it fails again it is saved as a failure (VERIFICATION_FAILED), never as a solution. Fast: the
-pipeline's `solve` and `verify` are replaced by fakes."""
+pipeline's `solve` and `verify` are replaced by fakes: passed as `solve_fn` / `verify_fn` to
+`solve_verified`, and for the command line (which passes neither) substituted for the defaults
+that `landing_jax.pipeline._verified` looks up at call time, `landing_jax.pipeline._solve.solve`
+and `landing_jax.validation.verify`."""
 
 from pathlib import Path
 
@@ -26,7 +29,7 @@ def fake_solution(x0, n_nodes):
 
 
 @pytest.fixture
-def fakes(monkeypatch):
+def fakes():
     calls = []
 
     def solve(x0, pipeline):
@@ -44,9 +47,15 @@ def fakes(monkeypatch):
             passed=~bad)
 
     verify.fails_fine = False
-    monkeypatch.setattr(landing_jax.pipeline, "solve", solve)
+    return calls, solve, verify
+
+
+@pytest.fixture
+def cli_fakes(fakes, monkeypatch):
+    _, solve, verify = fakes
+    monkeypatch.setattr(landing_jax.pipeline._solve, "solve", solve)
     monkeypatch.setattr(landing_jax.validation, "verify", verify)
-    return calls, verify
+    return fakes
 
 
 def _run(tmp_path):
@@ -58,8 +67,8 @@ def _run(tmp_path):
     return np.load(tmp_path / "out.npz")
 
 
-def test_an_unverified_success_is_re_solved_on_a_finer_mesh(fakes, tmp_path):
-    calls, _ = fakes
+def test_an_unverified_success_is_re_solved_on_a_finer_mesh(cli_fakes, tmp_path):
+    calls, _, _ = cli_fakes
     out = _run(tmp_path)
     assert [n for _, n in calls] == [81, 161]
     np.testing.assert_array_equal(calls[1][0][:, 0], [1.0])  # only the unverified row
@@ -67,8 +76,8 @@ def test_an_unverified_success_is_re_solved_on_a_finer_mesh(fakes, tmp_path):
     np.testing.assert_array_equal(out["tf"], [81.0, 161.0, 81.0])  # row 1 from the fine mesh
 
 
-def test_a_path_failing_verification_twice_is_saved_as_a_failure(fakes, tmp_path):
-    _, verify = fakes
+def test_a_path_failing_verification_twice_is_saved_as_a_failure(cli_fakes, tmp_path):
+    _, _, verify = cli_fakes
     verify.fails_fine = True
     out = _run(tmp_path)
     np.testing.assert_array_equal(out["success"], [True, False, True])
@@ -79,10 +88,10 @@ def test_a_path_failing_verification_twice_is_saved_as_a_failure(fakes, tmp_path
 
 
 def test_solve_verified_reports_which_rows_were_refined(fakes):
-    calls, _ = fakes
+    calls, solve, verify = fakes
     x0 = np.zeros((3, 12))
     x0[1, 0] = 1.0
-    result = landing_jax.solve_verified(x0, batch_size=2)
+    result = landing_jax.solve_verified(x0, batch_size=2, solve_fn=solve, verify_fn=verify)
     # Chunks of 2 rows (the last one padded), then the one unverified row on the fine mesh.
     assert [(c.shape[0], n) for c, n in calls] == [(2, 81), (2, 81), (1, 161)]
     np.testing.assert_array_equal(result.refined, [False, True, False])

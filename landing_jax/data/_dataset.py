@@ -68,6 +68,8 @@ from typing import Any
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
+from ..pipeline import solve
+
 FORMAT_VERSION = 1
 MANIFEST_NAME = "manifest.json"
 _CHUNK_PATTERN = "chunk_{:05d}.npz"
@@ -425,11 +427,7 @@ def generate_dataset(
     chunk_size = _check_int("chunk_size", chunk_size, 1)
     solve_kwargs = dict(solve_kwargs or {})
     if solve_fn is None:
-        import landing_jax
-
-        solve_fn = getattr(landing_jax, "solve", None)
-        if solve_fn is None:
-            raise RuntimeError("landing_jax.solve is not available; pass solve_fn explicitly")
+        solve_fn = solve
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -411,4 +411,24 @@ def default_pipeline(**options) -> LandingPipeline:
     return LandingPipeline(model=options.pop("model", Quadrotor()), tf_predictor=predictor, **options)
 
 
+#: The default pipelines `_resolve_pipeline` made, per (hashable) options.
+_DEFAULT: dict = {}
+
+
+def _resolve_pipeline(pipeline: LandingPipeline | None, options: dict) -> LandingPipeline:
+    """Return `pipeline`, or the default one with `options`, cached per options."""
+    if pipeline is not None:
+        if options:
+            raise ValueError("pass either a pipeline or options, not both")
+        return pipeline
+    hashable = not any(isinstance(v, eqx.Module) for v in options.values())
+    key = tuple(sorted(options.items())) if hashable else None
+    if key is not None and key in _DEFAULT:
+        return _DEFAULT[key]
+    pipeline = default_pipeline(**options)
+    if key is not None:
+        _DEFAULT[key] = pipeline
+    return pipeline
+
+
 __all__ = ["LandingPipeline", "default_pipeline", "ConstantTfPredictor"]

@@ -18,7 +18,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import ArrayLike
 
-from ._pipeline import LandingPipeline
+from .._batching import _validated_x0, pad_rows
+from ._pipeline import LandingPipeline, _resolve_pipeline
 from ._solution import LandingSolution
 
 
@@ -45,8 +46,6 @@ def solve_sharded(
     batch is padded to a multiple of the device count with copies of its last row, which are
     dropped from the result.
     """
-    from . import _resolve_pipeline, _validated_x0, pad_rows
-
     x0 = _validated_x0(x0)
     pipeline = _resolve_pipeline(pipeline, options)
     mesh = batch_mesh() if mesh is None else mesh

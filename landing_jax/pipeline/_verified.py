@@ -14,8 +14,11 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import ArrayLike, Bool
 
+from .. import validation as _validation
+from .._batching import _validated_x0, pad_rows
 from .._status import Status
-from ._pipeline import LandingPipeline
+from . import _solve
+from ._pipeline import LandingPipeline, _resolve_pipeline
 from ._solution import LandingSolution
 
 #: Rows per compiled chunk. The pipeline's program needs 6.4 MB per candidate homotopy and row
@@ -55,15 +58,16 @@ def _rebuild(cls, module_or_fields):
 
 
 def solve_chunked(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
-                  batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, **options) -> LandingSolution:
+                  batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, solve_fn=None,
+                  **options) -> LandingSolution:
     """Return the `LandingSolution` of x0 (B, 12) as NumPy arrays, solved `batch_size` rows at
     a time (the last chunk is padded, so that every chunk reuses one compiled program).
-    `pipeline` / `options` are those of `landing_jax.solve`; `progress` shows a progress bar."""
+    `pipeline` / `options` are those of `landing_jax.solve`; `progress` shows a progress bar.
+    `solve_fn(chunk, pipeline)` solves each chunk (default `landing_jax.solve`)."""
     from tqdm.auto import tqdm
 
-    from .. import pipeline as _pipeline  # looked up at call time, so tests can substitute it
-    from . import _resolve_pipeline, _validated_x0, pad_rows
-
+    # The defaults are looked up on the modules at call time (the one seam the CLI tests use).
+    solve_fn = _solve.solve if solve_fn is None else solve_fn
     x0 = np.asarray(_validated_x0(x0))
     pipeline = _resolve_pipeline(pipeline, options)
     parts = []
@@ -73,19 +77,19 @@ def solve_chunked(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
         n = chunk.shape[0]
         if x0.shape[0] > batch_size:
             chunk = pad_rows(chunk, batch_size)
-        parts.append({k: v[:n] for k, v in _fields(_pipeline.solve(chunk, pipeline)).items()})
+        parts.append({k: v[:n] for k, v in _fields(solve_fn(chunk, pipeline)).items()})
     return _rebuild(LandingSolution, {k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
 
 
 def refine_unverified(solution: LandingSolution, verification, pipeline: LandingPipeline | None = None,
-                      *, batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, **options) -> VerifiedLanding:
+                      *, batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, solve_fn=None,
+                      verify_fn=None, **options) -> VerifiedLanding:
     """Re-solve on a mesh of 2N - 1 nodes (N = the pipeline's `n_nodes`) every success of
     `solution` that failed `verification`, verify the new solutions, and return the merged
     `VerifiedLanding`: rows that pass take the new solution, rows that fail again become
-    failures with status VERIFICATION_FAILED. `pipeline` / `options`: those `solution` came from."""
-    from .. import validation as _validation
-    from . import _resolve_pipeline
-
+    failures with status VERIFICATION_FAILED. `pipeline` / `options`: those `solution` came from.
+    `solve_fn` / `verify_fn` replace `landing_jax.solve` / `landing_jax.verify`."""
+    verify_fn = _validation.verify if verify_fn is None else verify_fn
     pipeline = _resolve_pipeline(pipeline, options)
     sol, check = _fields(solution), _fields(verification)
     redo = np.flatnonzero(sol["success"] & ~check["passed"])
@@ -93,8 +97,9 @@ def refine_unverified(solution: LandingSolution, verification, pipeline: Landing
     refined[redo] = True
     if redo.size:
         fine_pipeline = dataclasses.replace(pipeline, n_nodes=2 * pipeline.n_nodes - 1)
-        fine = solve_chunked(sol["x0"][redo], fine_pipeline, batch_size=batch_size, progress=progress)
-        fine_check = _validation.verify(fine)
+        fine = solve_chunked(sol["x0"][redo], fine_pipeline, batch_size=batch_size, progress=progress,
+                             solve_fn=solve_fn)
+        fine_check = verify_fn(fine)
         fine, fine_check = _fields(fine), _fields(fine_check)
         ok = fine["success"] & fine_check["passed"]
         for key in sol:
@@ -113,15 +118,15 @@ def refine_unverified(solution: LandingSolution, verification, pipeline: Landing
 
 
 def solve_verified(x0: ArrayLike, pipeline: LandingPipeline | None = None, *,
-                   batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, **options) -> VerifiedLanding:
+                   batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, solve_fn=None,
+                   verify_fn=None, **options) -> VerifiedLanding:
     """Solve x0 of shape (12,) or (B, 12), verify every success independently, and re-solve on
     a twice finer mesh the successes that fail (`refine_unverified`). Returns a
-    `VerifiedLanding` whose successes all passed `landing_jax.verify`."""
-    from .. import validation as _validation
-    from . import _resolve_pipeline
-
+    `VerifiedLanding` whose successes all passed `landing_jax.verify`. `solve_fn` /
+    `verify_fn` replace `landing_jax.solve` / `landing_jax.verify`."""
+    verify_fn = _validation.verify if verify_fn is None else verify_fn
     pipeline = _resolve_pipeline(pipeline, options)
-    solution = solve_chunked(x0, pipeline, batch_size=batch_size, progress=progress)
-    verification = _validation.verify(solution)
+    solution = solve_chunked(x0, pipeline, batch_size=batch_size, progress=progress, solve_fn=solve_fn)
+    verification = verify_fn(solution)
     return refine_unverified(solution, verification, pipeline, batch_size=batch_size,
-                             progress=progress)
+                             progress=progress, solve_fn=solve_fn, verify_fn=verify_fn)

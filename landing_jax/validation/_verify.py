@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from .._batching import bucket_size, pad_rows
 from ..models import Quadrotor
 from ..ocp import PontryaginSystem
 
@@ -106,8 +107,6 @@ def verify(solution, model: Quadrotor | None = None, *, n_segments: int = 33, rt
     # Failed rows get a harmless one-second zero path so that nothing non-finite is integrated.
     t = jnp.where(success[:, None], t, jnp.linspace(0.0, 1.0, t.shape[1])[None])
     # Padded to `solve`'s batch buckets, so that small batches share compiled programs.
-    from ..pipeline import bucket_size, pad_rows
-
     batch = success.shape[0]
     rows = pad_rows((t, x, lam, jnp.asarray(solution.x0), clean(solution.cost), success),
                     bucket_size(batch))
