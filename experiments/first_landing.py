@@ -2,8 +2,9 @@
 
     JAX_COMPILATION_CACHE_DIR=$(mktemp -d) python experiments/first_landing.py
 
-Times the first call (compilation included: run it with an empty compilation cache, as
-above, for a cold start) and a second call on another state (the same compiled program).
+Times the first call, on the state of README.md's example (compilation included: run it with
+an empty compilation cache, as above, for a cold start), and a second call on another state
+(the same compiled program).
 Like a notebook, it uses the library as imported, on one device. The last printed line is one
 JSON object.
 """
@@ -23,7 +24,8 @@ from landing_jax.models import sample_initial_states  # noqa: E402
 
 
 def main() -> int:
-    x0 = np.asarray(sample_initial_states(jax.random.key(11), 2))
+    x0 = np.array(sample_initial_states(jax.random.key(11), 2))
+    x0[0] = [3.0, -2.0, 40.0, 0.1, 0.0, -0.2, 0.1, -0.1, 0.5, 0.0, 0.0, 0.0]  # README.md
     t0 = time.perf_counter()
     first = landing_jax.solve(x0[0])
     jax.block_until_ready(first.tf)
