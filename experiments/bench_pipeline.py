@@ -22,7 +22,7 @@ from pathlib import Path
 
 from landing_jax.cli import _use_host_devices
 
-# As the CLI does: two host devices on a multi-core machine (LANDING_JAX_HOST_DEVICES=1: one).
+# As the CLI does: LANDING_JAX_HOST_DEVICES=D host devices (default one).
 _use_host_devices()
 
 import jax  # noqa: E402

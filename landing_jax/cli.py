@@ -273,22 +273,25 @@ def _enable_compilation_cache() -> None:
 
 
 def _use_host_devices(environ=os.environ) -> None:
-    """Split CPU work over two host devices on a machine with more than one core (the solver's
-    kernels are single-threaded per path; `landing_jax.solve` shards its batch over the local
-    devices). Must run before JAX starts its backends; LANDING_JAX_HOST_DEVICES=D overrides
-    the count (1: one device), and an XLA_FLAGS that already sets a count is left alone."""
+    """Split CPU work over LANDING_JAX_HOST_DEVICES=D host devices (default 1: off), for
+    `landing_jax.solve` to shard its batch over. Must run before JAX starts its backends; an
+    XLA_FLAGS that already sets a count is left alone.
+
+    Off by default: with two host devices, a 256-state benchmark hung with no CPU use after
+    compiling (the LAPACK deadlock of XLA's CPU backend when two batched LAPACK calls run at
+    once, which each device's program does on its own chain); 6 states ran."""
     flags = environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
         return
     count = environ.get("LANDING_JAX_HOST_DEVICES")
-    count = int(count) if count else min(2, os.cpu_count() or 1)
+    count = int(count) if count else 1
     if count > 1:
         environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
 
 
 def run() -> int:
-    """The entry point of `python -m landing_jax` and `landing-jax`: `main` on two host devices
-    where the machine has more than one core (`_use_host_devices`)."""
+    """The entry point of `python -m landing_jax` and `landing-jax`: `main`, on the host devices
+    that LANDING_JAX_HOST_DEVICES asks for (`_use_host_devices`)."""
     _use_host_devices()
     return main()
 
