@@ -277,9 +277,9 @@ def _use_host_devices(environ=os.environ) -> None:
     `landing_jax.solve` to shard its batch over. Must run before JAX starts its backends; an
     XLA_FLAGS that already sets a count is left alone.
 
-    Off by default: with two host devices, a 256-state benchmark hung with no CPU use after
-    compiling (the LAPACK deadlock of XLA's CPU backend when two batched LAPACK calls run at
-    once, which each device's program does on its own chain); 6 states ran."""
+    Off by default: with two host devices, a 256-state benchmark hung (no CPU use for minutes,
+    no output), as XLA's CPU backend can when two batched LAPACK calls run at once, which two
+    devices' programs do; a 6-state solve ran."""
     flags = environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
         return
