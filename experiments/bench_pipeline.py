@@ -8,8 +8,10 @@ t_f guess 24, the t_f * H form) on the first `--scipy-count` of the same states.
 results/bench_pipeline.json; the last printed line is one JSON object with s_per_path,
 success_rate, scipy_s_per_path, scipy_success_rate, ratio, compile_s (the first call, which
 compiles), peak_rss_mb, fast_path_rate (share of states the warm starts from the library
-solved, without the homotopies from the origin) and solves_per_path (an estimate: candidates
-run times the kept candidate's homotopy steps plus its final solve). `--library none` runs
+solved, without the homotopies from the origin) and solves_per_path (an estimate from the kept
+candidate only: candidates run times its homotopy steps plus its start and final solves; a row
+the fast path failed also counts two solves per neighbour, the least a failed warm march
+takes, so the fallback's share is a lower bound). `--library none` runs
 the pipeline without the fast path.
 """
 
@@ -89,7 +91,7 @@ def main(argv=None):
     steps = np.asarray(sol.homotopy_steps)
     solves = np.where(fast, pipeline.warm_neighbours * (steps + 2),
                       pipeline.n_candidates * (steps + 1)
-                      + (pipeline.warm_neighbours * 4 if pipeline.library is not None else 0))
+                      + (pipeline.warm_neighbours * 2 if pipeline.library is not None else 0))
     both = np.asarray(scipy_ok) & success[: args.scipy_count]
     out = {
         "batch": args.batch,
