@@ -1,11 +1,14 @@
 """The fast path alone (warm starts from the library, no fallback) on N uniform states of S0.
 
-    python experiments/fast_path.py --n 256 --neighbours 2 --max-trials 24
+    python experiments/fast_path.py --n 256 --neighbours 2 --attempts 2 --max-trials 24
 
 Runs `LandingPipeline.warm_call` on `--n` states (seed 7, the states of bench_pipeline.py),
 once to compile and once timed, and reports the share of states it solves (every success
 strictly checked), the time per state, the warm march's trials and Newton iterations per kept
-candidate, and the failure reasons. One row of the lever table in docs/results.md per run.
+candidate, and the failure reasons. With `--against OTHER.json` (another run on the same
+states) it also counts the states whose cost is more than 1e-4 (relative) above or below that
+run's, among those both solved: the designs' effect on which extremal is found. One row of
+the lever table in docs/results.md per run.
 The last printed line is one JSON object; it is also written to `--out`.
 """
 
@@ -38,6 +41,11 @@ def main(argv=None):
     parser.add_argument("--n", type=int, default=256)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--neighbours", type=int, default=2)
+    parser.add_argument("--attempts", type=int, default=2, help="starts per candidate")
+    parser.add_argument("--by-turn", action="store_true", help="neighbours by yaw-turn direction")
+    parser.add_argument("--mesh-refinements", type=int, default=2,
+                        help="mesh refinement rounds of the final solve")
+    parser.add_argument("--against", help="another run's JSON, to compare costs with")
     parser.add_argument("--max-trials", type=int, default=24)
     parser.add_argument("--first-step", type=float, default=0.5)
     parser.add_argument("--warm-nodes", type=int, default=41)
@@ -46,6 +54,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     pipeline = default_pipeline(library=args.library, warm_neighbours=args.neighbours,
+                                warm_attempts=args.attempts, warm_by_turn=args.by_turn,
+                                warm_mesh_refinements=args.mesh_refinements,
                                 warm_nodes=args.warm_nodes,
                                 warm_control=WarmMarch(first_step=args.first_step,
                                                        max_trials=args.max_trials))
@@ -60,7 +70,9 @@ def main(argv=None):
     s_per_state = (time.perf_counter() - t0) / args.n
     ok = np.asarray(sol.success)
     out = {
-        "n": args.n, "neighbours": args.neighbours, "max_trials": args.max_trials,
+        "n": args.n, "neighbours": args.neighbours, "attempts": args.attempts,
+        "by_turn": args.by_turn, "mesh_refinements": args.mesh_refinements,
+        "max_trials": args.max_trials,
         "first_step": args.first_step, "warm_nodes": args.warm_nodes,
         "library_size": pipeline.library.size, "devices": len(jax.devices()),
         "fast_path_rate": float(ok.mean()), "s_per_state": s_per_state,
@@ -70,9 +82,17 @@ def main(argv=None):
                                                           return_counts=True))},
         "compile_s": compile_s,
     }
+    cost = np.asarray(sol.cost)
+    if args.against:
+        other = np.asarray(json.loads(Path(args.against).read_text())["cost"], float)
+        both = ok & np.isfinite(other)
+        rel = (cost[both] - other[both]) / other[both]
+        out["against"] = {"file": args.against, "both_solved": int(both.sum()),
+                          "above_1e-4": int((rel > 1e-4).sum()), "below_1e-4": int((rel < -1e-4).sum())}
+    out["cost"] = [float(c) if np.isfinite(c) else None for c in cost]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
-    print(json.dumps(out))
+    print(json.dumps({k: v for k, v in out.items() if k != "cost"}))
     return 0
 
 

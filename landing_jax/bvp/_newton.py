@@ -351,7 +351,9 @@ class CollocationSolver(eqx.Module):
 
             return jax.tree_util.tree_map(scatter, c, update)
 
-        c = lax.while_loop(lambda c: jnp.any(pending(c)), refine_round, carry)
+        if self.max_mesh_refinements > 0:  # else no refinement body is traced (compile time)
+            carry = lax.while_loop(lambda c: jnp.any(pending(c)), refine_round, carry)
+        c = carry
         state = c["state"]
         return BVPSolution(
             tau=c["tau"],

@@ -11,8 +11,15 @@ Each trial starts from the tangent (Euler) predictor z + ds dz/ds rather than fr
 residual G(z, s) depends on s only through the initial condition y_0[:n] = x_s, so
 dz/ds = G_z^-1 (x0 - x_start, 0, ..., 0) is one substitution with the factorised Newton matrix
 that the last converged solve leaves behind. Newton then starts O(ds^2) from the solution
-instead of O(ds). Before the march the given extremal is solved once at s = 0 on the solver's
-mesh (it was resampled onto it), which also provides that factorisation.
+instead of O(ds). The first trip of the loop solves the given extremal at s = 0 on the solver's
+mesh (it was resampled onto it), which also provides that factorisation; a start that does not
+polish marches from the given guess itself. Polishing inside the loop, rather than by a solve
+before it, keeps one Newton solver in the compiled program instead of two.
+
+Each row may come with several starts (for example its nearest library landings, nearest
+first). A row whose march gives up starts again from its next start, inside the same loop:
+the retries run in the loop's compacted sub-batches, at the cost of the rows that need them,
+and add nothing to the compiled program.
 
 Why the free-time problem and not the fixed-time one of the paper's march: the start is
 already an exact free-time extremal, and t_f moves with x0 (it is a smooth function of x0 on
@@ -54,17 +61,23 @@ class WarmMarch(eqx.Module):
 
 
 class _WarmState(eqx.Module):
+    starts_x: Float[Array, "B R n"]
+    starts_y: Float[Array, "B R N m"]
+    starts_tf: Float[Array, "B R"]
+    attempt: Int[Array, " B"]  # which start the row is marching from
     x_start: Float[Array, "B n"]
     x_target: Float[Array, "B n"]
     sol: BVPSolution
     has_lu: Bool[Array, " B"]  # `sol.lu` is a factorisation on `sol`'s mesh
+    polishing: Bool[Array, " B"]  # the next trip solves at s = 0
     s: Float[Array, " B"]  # last converged s
     step: Float[Array, " B"]
     running: Bool[Array, " B"]
     reached: Bool[Array, " B"]
     failed_step: Int[Array, " B"]
     failed_status: Int[Array, " B"]
-    trials: Int[Array, " B"]
+    trials: Int[Array, " B"]  # over all starts
+    attempt_trials: Int[Array, " B"]  # from the current start
     iterations: Int[Array, " B"]
     jacobians: Int[Array, " B"]
 
@@ -72,44 +85,55 @@ class _WarmState(eqx.Module):
 def warm_march(
     solver: CollocationSolver,
     bvp: PontryaginBVP,
-    x_start: Float[Array, "B n"],
+    x_start: Float[Array, "B R n"],
     tau: Float[Array, "B N"],
-    y: Float[Array, "B N m"],
-    tf: Float[Array, " B"],
+    y: Float[Array, "B R N m"],
+    tf: Float[Array, "B R"],
     x_target: Float[Array, "B n"],
     control: WarmMarch = WarmMarch(),
     active: Bool[Array, " B"] | None = None,
 ) -> MarchResult:
-    """March the free-time problem from the extremal (tau, y, tf) at x_start to x_target.
+    """March the free-time problem from the extremals (tau, y, tf) at x_start to x_target.
 
     **Arguments:**
     - `solver`: the collocation solver of each trial (a loose tolerance is enough: the result
       is a warm start for the final solve).
     - `bvp`: the free-time Pontryagin BVP.
-    - `x_start`: (B, n) initial states of the given extremals.
-    - `tau`, `y`, `tf`: the extremals, on meshes of N nodes, with their final times.
+    - `x_start`: (B, R, n) initial states of the given extremals: R starts per row, tried in
+      order (the next one after a march from the last one gave up).
+    - `tau`: (B, N) each row's mesh; `y` (B, R, N, m), `tf` (B, R): the extremals on it, with
+      their final times.
     - `x_target`: (B, n) the states to reach.
     - `control`: step-size control.
     - `active`: (B,) rows to march (default all).
 
     **Returns:**
-    A `MarchResult` whose solution is at x_target where `reached`; `steps` counts trials.
+    A `MarchResult` whose solution is at x_target where `reached`; `steps` counts trials
+    over all starts.
     """
     if not bvp.free_time:
         raise ValueError("warm_march continues free-time extremals; pass a free-time BVP")
-    batch = x_start.shape[0]
+    batch, n_starts = x_start.shape[:2]
     dtype = x_start.dtype
-    p = tf.astype(dtype)[:, None]
+    starts_tf = tf.astype(dtype)
     active = jnp.ones(batch, bool) if active is None else active
-    start = solver.solve(bvp, tau, y, p, LandingArgs(x_start, tf), active=active)
-    polished = _accepted(start, control)
-    start = _where(polished, start, eqx.tree_at(lambda s: (s.tau, s.y, s.p), start, (tau, y, p)))
+    p = starts_tf[:, :1]
+    args = LandingArgs(x_start[:, 0], starts_tf[:, 0])
+    # A placeholder solution (its factorisation is never used: `has_lu` is False).
+    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, y[:, 0], p, args, active=active))
+    start = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+    start = eqx.tree_at(lambda s: (s.tau, s.y, s.p), start, (tau, y[:, 0], p))
     zeros = jnp.zeros(batch, jnp.int32)
     state = _WarmState(
-        x_start=x_start,
+        starts_x=x_start,
+        starts_y=y,
+        starts_tf=starts_tf,
+        attempt=zeros,
+        x_start=x_start[:, 0],
         x_target=x_target,
         sol=start,
-        has_lu=polished,
+        has_lu=jnp.zeros(batch, bool),
+        polishing=active,
         s=jnp.zeros(batch, dtype),
         step=jnp.full(batch, control.first_step, dtype),
         running=active,
@@ -117,8 +141,9 @@ def warm_march(
         failed_step=zeros - 1,
         failed_status=zeros,
         trials=zeros,
-        iterations=start.iterations,
-        jacobians=start.jacobians,
+        attempt_trials=zeros,
+        iterations=zeros,
+        jacobians=zeros,
     )
     n = bvp.n_state
     n_int = tau.shape[1] - 1
@@ -130,39 +155,58 @@ def warm_march(
         return dz[:, :n], dz[0, n:]
 
     def body(c: _WarmState) -> _WarmState:
-        s_try = jnp.minimum(1.0, c.s + c.step)
+        # A polishing trip solves at s = 0 itself; the others step on from the last s.
+        s_try = jnp.where(c.polishing, c.s, jnp.minimum(1.0, c.s + c.step))
         prev = c.sol
         dx = c.x_target - c.x_start
         x_s = c.x_start + s_try[:, None] * dx
         dy, dp = jax.vmap(tangent)(prev.lu, dx)
         ds = s_try - c.s
-        # Without a factorisation (a start that did not polish) the trial starts from z itself.
+        # Without a factorisation (polishing, or a start that did not polish) a trial starts
+        # from z itself.
         y_guess = _where(c.has_lu, prev.y + ds[:, None, None] * dy, prev.y)
         p_guess = _where(c.has_lu, prev.p + ds[:, None] * dp, prev.p)
         sol = solver.solve(bvp, prev.tau, y_guess, p_guess, LandingArgs(x_s, p_guess[:, 0]),
                            lu=prev.lu, lu_valid=c.has_lu, active=c.running)
         run = c.running
+        polish = run & c.polishing
+        run_step = run & ~c.polishing
         ok = run & _accepted(sol, control) & (sol.p[:, 0] > 0)
+        step_ok = ok & run_step
         fast = sol.iterations <= control.fast_iterations
-        step = jnp.where(ok & fast, c.step * control.grow, c.step)
-        step = jnp.where(run & ~ok, c.step * control.shrink, step)
-        trials = c.trials + run
-        reached = c.reached | (ok & (s_try >= 1.0))
-        gave_up = run & ~ok & ((step < control.min_step) | (trials >= control.max_trials))
-        gave_up = gave_up | (run & ok & ~reached & (trials >= control.max_trials))
+        step = jnp.where(step_ok & fast, c.step * control.grow, c.step)
+        step = jnp.where(run_step & ~ok, c.step * control.shrink, step)
+        trials = c.attempt_trials + run_step
+        reached = c.reached | (step_ok & (s_try >= 1.0))
+        gave_up = run_step & ~ok & ((step < control.min_step) | (trials >= control.max_trials))
+        gave_up = gave_up | (step_ok & ~reached & (trials >= control.max_trials))
+        # A row that gave up starts again from its next start, if it has one.
+        again = gave_up & (c.attempt + 1 < n_starts)
+        attempt = jnp.minimum(c.attempt + again, n_starts - 1)
+        take = lambda a: jnp.take_along_axis(a, attempt.reshape((-1,) + (1,) * (a.ndim - 1)), axis=1)[:, 0]
+        restart = eqx.tree_at(lambda s: (s.y, s.p), prev, (take(c.starts_y), take(c.starts_tf)[:, None]))
+        gave_up = gave_up & ~again
+        new_sol = _where(ok, sol, prev)
         return _WarmState(
-            x_start=c.x_start,
+            starts_x=c.starts_x,
+            starts_y=c.starts_y,
+            starts_tf=c.starts_tf,
+            attempt=attempt,
+            x_start=_where(again, take(c.starts_x), c.x_start),
             x_target=c.x_target,
-            sol=_where(ok, sol, prev),
+            # A start that did not polish keeps the given guess (its trials start from it).
+            sol=_where(again, restart, new_sol),
             # A failed trial's factorisation is at a state that was not reached: keep the old.
-            has_lu=c.has_lu | ok,
-            s=jnp.where(ok, s_try, c.s),
-            step=step,
+            has_lu=(c.has_lu | ok) & ~again,
+            polishing=(c.polishing & ~polish) | again,
+            s=jnp.where(again, 0.0, jnp.where(step_ok, s_try, c.s)),
+            step=jnp.where(again, control.first_step, step),
             running=run & ~reached & ~gave_up,
             reached=reached,
             failed_step=jnp.where(gave_up, trials - 1, c.failed_step),
             failed_status=jnp.where(gave_up, sol.status, c.failed_status),
-            trials=trials,
+            trials=c.trials + run_step,
+            attempt_trials=jnp.where(again, 0, trials),
             iterations=c.iterations + jnp.where(run, sol.iterations, 0),
             jacobians=c.jacobians + jnp.where(run, sol.jacobians, 0),
         )

@@ -86,8 +86,15 @@ class LandingPipeline(eqx.Module):
     - `library`: solved landings for the fast path (`warm_call`); None for none.
       `landing_jax.solve` runs `warm_call` first and `__call__` (the homotopies from the
       origin) only on the rows it fails.
-    - `warm_neighbours`: candidates per state in `warm_call` (the nearest library landings).
+    - `warm_neighbours`: candidates per state in `warm_call` (the nearest library landings);
+      `warm_attempts`: starts per candidate (a candidate whose march gives up starts again
+      from the next unused neighbour: candidate c tries neighbours c, c + K, c + 2K, ...).
     - `warm_nodes`: mesh nodes of the warm march; `warm_control`: its step control.
+    - `warm_by_turn`: with 2 neighbours, take the nearest landing that turns each way in yaw
+      (`LandingLibrary.nearest`) instead of the 2 nearest.
+    - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
+      final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
+      Each round is one more Newton solver in the compiled program.
     """
 
     model: Quadrotor
@@ -109,7 +116,10 @@ class LandingPipeline(eqx.Module):
     refine_fraction: float = eqx.field(static=True, default=0.125)
     library: LandingLibrary | None = None
     warm_neighbours: int = eqx.field(static=True, default=2)
+    warm_attempts: int = eqx.field(static=True, default=2)
     warm_nodes: int = eqx.field(static=True, default=41)
+    warm_mesh_refinements: int = eqx.field(static=True, default=0)
+    warm_by_turn: bool = eqx.field(static=True, default=False)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
 
     def __check_init__(self):
@@ -205,8 +215,8 @@ class LandingPipeline(eqx.Module):
         the vertical to x0's initial yaw and continued to x0 by the warm march on a mesh of
         `warm_nodes` nodes; then the same free-time solve, refinement, strict checks and
         choice of the cheapest candidate as `__call__`. Rows it fails are failures here
-        (`landing_jax.solve` re-solves them with `__call__`). `candidate` is the neighbour's
-        rank."""
+        (`landing_jax.solve` re-solves them with `__call__`). `candidate` is the candidate c of
+        the kept solution (its first start is the (c + 1)-th nearest landing)."""
         if self.library is None:
             raise ValueError("warm_call needs a pipeline with a library")
         batch = x0.shape[0]
@@ -217,16 +227,20 @@ class LandingPipeline(eqx.Module):
         model = _as_dtype(self.model, dtype)
         this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
         safe_x0 = jax.lax.stop_gradient(safe_x0_d)
-        k = self.warm_neighbours
+        k, n_starts = self.warm_neighbours, self.warm_attempts
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
-        # Candidate-major rows, as in `__call__`: row c * B + b is x0 b's c-th nearest landing.
-        index = this.library.nearest(this.model, safe_x0, k).T.reshape(-1)
+        # Candidate-major rows, as in `__call__`: row c * B + b starts from x0 b's c-th nearest
+        # landing, and after a failed march from its (c + k)-th, (c + 2k)-th, ...
+        index = this.library.nearest(this.model, safe_x0, k * n_starts, self.warm_by_turn)  # (B, k R)
+        index = index.reshape(batch, n_starts, k).transpose(2, 0, 1).reshape(k * batch, n_starts)
         cand_x0 = jnp.tile(safe_x0, (k, 1))
         tau = jnp.linspace(0.0, 1.0, self.warm_nodes, dtype=dtype)
-        x_start, y, tf = this.library.warm_starts(this.model, free.pmp, cand_x0, index, tau)
+        x_start, y, tf = jax.vmap(
+            lambda i: this.library.warm_starts(this.model, free.pmp, cand_x0, i, tau), in_axes=1, out_axes=1
+        )(index)
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
-                                         max_mesh_refinements=0)
+                                         max_mesh_refinements=0, compaction=())
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
                            cand_x0, self.warm_control, active=cand_valid)
@@ -239,12 +253,16 @@ class LandingPipeline(eqx.Module):
                             (jnp.tile(fine_tau, (k * batch, 1)), fine_y))
         cand_tf = guess.p[:, 0]
         zero_turn = jnp.zeros(k * batch, dtype)
+        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, compaction=(),
+                                         max_mesh_refinements=self.warm_mesh_refinements,
+                                         adapt_initial_mesh=True)
         return self._finish(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
                             jnp.tile(safe_x0_d, (k, 1)), cand_valid, march.iterations,
-                            march.steps, fast_path=True)
+                            march.steps, fast_path=True, final_solver=final_solver)
 
     def _finish(self, x0, in_status, guess, reached, march_x0, cand_tf, cand_turn, cand_x0_d,
-                cand_valid, march_iterations, march_steps, fast_path: bool) -> LandingSolution:
+                cand_valid, march_iterations, march_steps, fast_path: bool,
+                final_solver: CollocationSolver | None = None) -> LandingSolution:
         """The free-time solve from each candidate's guess, refinement, strict checks, and the
         cheapest verified candidate per x0 (candidate-major rows of C * B)."""
         batch = x0.shape[0]
@@ -254,7 +272,8 @@ class LandingPipeline(eqx.Module):
         this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
         free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
-        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
+        if final_solver is None:
+            final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
         guess_p = cand_tf[:, None] if guess.p.shape[1] == 0 else guess.p
         sol = final_solver.solve(free, guess.tau, guess.y, guess_p,
                                  LandingArgs(march_x0, cand_tf), active=reached)
