@@ -43,7 +43,7 @@ def main(argv=None):
     parser.add_argument("--neighbours", type=int, default=2)
     parser.add_argument("--attempts", type=int, default=2, help="starts per candidate")
     parser.add_argument("--by-turn", action="store_true", help="neighbours by yaw-turn direction")
-    parser.add_argument("--mesh-refinements", type=int, default=2,
+    parser.add_argument("--mesh-refinements", type=int, default=1,
                         help="mesh refinement rounds of the final solve")
     parser.add_argument("--against", help="another run's JSON, to compare costs with")
     parser.add_argument("--max-trials", type=int, default=24)

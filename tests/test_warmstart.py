@@ -66,6 +66,46 @@ def test_the_nearest_landings_do_not_depend_on_yaw_or_the_turn_of_the_axes(libra
                                   np.asarray(library.nearest(model, turned, 3)))
 
 
+def test_nearest_by_turn_alternates_the_two_yaw_turn_directions(library):
+    model = Quadrotor()
+    x0 = sample_initial_states(jax.random.key(98), 8)
+    index = np.asarray(library.nearest(model, x0, 4, by_turn=True))
+    turn = np.asarray(library.yaw_turn)[index]
+    assert (turn[:, 0::2] >= 0).all() and (turn[:, 1::2] < 0).all()
+    # Nearest first within each direction: the first of each is the nearest of its kind.
+    nearest = np.asarray(library.nearest(model, x0, library.size))
+    for b in range(8):
+        first_left = nearest[b][np.asarray(library.yaw_turn)[nearest[b]] >= 0][:2]
+        np.testing.assert_array_equal(index[b, 0::2], first_left)
+    with pytest.raises(ValueError, match="even"):
+        library.nearest(model, x0, 3, by_turn=True)
+
+
+def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):
+    # Row b marches from a NaN start first (it cannot converge, so it gives up after its
+    # trials) and then from a real neighbour: it must end where a march from that neighbour
+    # alone ends.
+    model = Quadrotor()
+    bvp = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
+    x0 = sample_initial_states(jax.random.key(97), 2)
+    tau = jnp.linspace(0.0, 1.0, 41)
+    index = library.nearest(model, x0, 1)[:, 0]
+    x_start, y, tf = library.warm_starts(model, bvp.pmp, x0, index, tau)
+    solver = landing_jax.bvp.CollocationSolver(tol=1e-2, max_iterations=8, max_jacobians=3,
+                                               max_mesh_refinements=0, compaction=())
+    control = WarmMarch(first_step=0.5, max_trials=4)
+    taus = jnp.tile(tau, (2, 1))
+    alone = landing_jax.continuation.warm_march(solver, bvp, x_start[:, None], taus, y[:, None],
+                                                tf[:, None], x0, control)
+    bad = jnp.stack([jnp.full_like(y, jnp.nan), y], axis=1)
+    again = landing_jax.continuation.warm_march(solver, bvp, jnp.stack([x_start, x_start], 1), taus,
+                                                bad, jnp.stack([tf, tf], 1), x0, control)
+    assert np.asarray(alone.reached).all() and np.asarray(again.reached).all()
+    assert (np.asarray(again.steps) > np.asarray(alone.steps)).all()
+    np.testing.assert_allclose(np.asarray(again.solution.y), np.asarray(alone.solution.y), atol=1e-10)
+    np.testing.assert_allclose(np.asarray(again.solution.p), np.asarray(alone.solution.p), atol=1e-10)
+
+
 def test_a_saved_library_loads_back_equal(library, tmp_path):
     path = save_library(tmp_path / "lib.npz", library)
     again = load_library(path)

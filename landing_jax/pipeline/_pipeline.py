@@ -118,7 +118,7 @@ class LandingPipeline(eqx.Module):
     warm_neighbours: int = eqx.field(static=True, default=2)
     warm_attempts: int = eqx.field(static=True, default=2)
     warm_nodes: int = eqx.field(static=True, default=41)
-    warm_mesh_refinements: int = eqx.field(static=True, default=0)
+    warm_mesh_refinements: int = eqx.field(static=True, default=1)
     warm_by_turn: bool = eqx.field(static=True, default=False)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
 
