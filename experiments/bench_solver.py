@@ -1,10 +1,11 @@
 """Benchmark: the batched collocation solver against scipy.integrate.solve_bvp, side by side.
 
-Problems (fixed and shared): the optimal paths in ../shared/reference/ with x0 scaled by 1.02 and
-t_f fixed at the reference t_f, each warm-started from its reference path (one space-marching
-step). landing_jax solves a batch of B of them (problems repeated to fill it); scipy solves each
-distinct problem once, with a vectorised NumPy RHS and its analytic SymPy-generated Jacobian, at
-the same tolerance. Both run in this one process, so the ratio is robust to machine noise.
+Problems (fixed): the 16 optimal paths of tests/data/reference_solutions.npz (SciPy solutions
+made by experiments/make_test_data.py) with x0 scaled by 1.02 and t_f fixed at the reference
+t_f, each warm-started from its reference path (one space-marching step). landing_jax solves a
+batch of B of them (problems repeated to fill it); scipy solves each distinct problem once, with
+a vectorised NumPy RHS and its analytic SymPy-generated Jacobian, at the same tolerance. Both
+run in this one process, so the ratio is robust to machine noise.
 
     python experiments/bench_solver.py --batch 256
 
@@ -33,11 +34,11 @@ from landing_jax.bvp import CollocationSolver  # noqa: E402
 from landing_jax.models import Quadrotor  # noqa: E402
 from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
+REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference_solutions.npz"
 
 
 def load_problems(path: Path = REFERENCE, scale: float = 1.02):
-    """Return (x0 (P, 12), tf (P,), tau (101,), y_guess (P, 101, 24)) of the shared problems."""
+    """Return (x0 (P, 12), tf (P,), tau (101,), y_guess (P, 101, 24)) of the reference problems."""
     with np.load(path) as ref:
         x0 = ref["x0"] * scale
         y = np.concatenate([ref["x"], ref["lam"]], axis=-1)
@@ -89,11 +90,12 @@ def main(argv=None):
     parser.add_argument("--nodes", type=int, default=101, help="mesh nodes per path")
     parser.add_argument("--tol", type=float, default=1e-3, help="tolerance of both solvers")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs (the best is kept)")
-    parser.add_argument("--scipy-count", type=int, default=87, help="problems scipy solves")
+    parser.add_argument("--scipy-count", type=int, default=None,
+                        help="problems scipy solves (default: all of them)")
     args = parser.parse_args(argv)
 
     x0, tf, tau_ref, y_ref = load_problems()
-    count = min(args.scipy_count, x0.shape[0])
+    count = x0.shape[0] if args.scipy_count is None else min(args.scipy_count, x0.shape[0])
     scipy_results, scipy_s = run_scipy(x0, tf, tau_ref, y_ref, args.tol, count)
     sol, pick, compile_s, ours_s = run_landing_jax(
         x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats

@@ -2,9 +2,10 @@
 
     python experiments/example_path.py --index 0
 
-Solves reference state `--index` of ../shared/reference (or `--x0` given as 12 numbers) with the
-shipped pipeline, writes results/example/path.png and path.csv (t, x, u, thrust), and prints one
-JSON line with t_f, cost, status and the independent verification numbers.
+Solves reference state `--index` of tests/data/reference_solutions.npz (made by
+experiments/make_test_data.py; or `--x0` given as 12 numbers) with the shipped pipeline, writes
+results/example/path.png and path.csv (t, x, u, thrust), and prints one JSON line with t_f,
+cost, status and the independent verification numbers.
 """
 
 import argparse
@@ -22,7 +23,7 @@ import numpy as np  # noqa: E402
 import landing_jax  # noqa: E402
 from landing_jax.models.quadrotor import STATE_NAMES  # noqa: E402
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
+REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference_solutions.npz"
 
 
 def main(argv=None):

@@ -2,16 +2,17 @@
 
     python experiments/mpc_vs_optimal.py            # defaults: --n 8 --extra-time 5
 
-For a batch of `--n` reference paths of ../shared/reference (the path whose t_f is closest to the
-paper's example, t_f* = 14.58 s, first, then the lowest other indices), the MPC of
-`landing_jax.control` (horizon 1.8 s = 18 x 0.1 s, Gauss-Newton per horizon, warm-started)
-tracks the optimal (x*(t), u*(t)) in closed loop until it lands (|g(x)| <= 1e-2 at a sampling
-time) or until t_f + extra_time; its total cost (the paper's eq. 2 along the closed loop, from 0
-to its landing time) is compared with the optimal cost. Unless
-`--no-state-only` is given, a second MPC that tracks the states only (control regularised to
-hover instead of following u*) is run on the same paths. Writes results/mpc/mpc_vs_optimal.csv
-and results/mpc/fig6_example.png (3D path, position, attitude and controls of the example, MPC
-vs optimal); its last printed line is one JSON object (means over the batch).
+For a batch of `--n` reference paths of tests/data/reference_solutions.npz (SciPy solutions made
+by experiments/make_test_data.py; the path whose t_f is closest to the paper's example, t_f* =
+14.58 s, first, then the lowest other indices), the MPC of `landing_jax.control` (horizon 1.8 s
+= 18 x 0.1 s, Gauss-Newton per horizon, warm-started) tracks the optimal (x*(t), u*(t)) in
+closed loop until it lands (|g(x)| <= 1e-2 at a sampling time) or until t_f + extra_time; its
+total cost (the paper's eq. 2 along the closed loop, from 0 to its landing time) is compared
+with the optimal cost. Unless `--no-state-only` is given, a second MPC that tracks the states
+only (control regularised to hover instead of following u*) is run on the same paths. Writes
+results/mpc/mpc_vs_optimal.csv and results/mpc/fig6_example.png (3D path, position, attitude and
+controls of the example, MPC vs optimal); its last printed line is one JSON object (means over
+the batch).
 """
 
 import argparse
@@ -32,7 +33,7 @@ from landing_jax.control import MPC, default_weights, reference_from_costates  #
 from landing_jax.models import Quadrotor  # noqa: E402
 from landing_jax.models.quadrotor import STATE_NAMES  # noqa: E402
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
+REFERENCE = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference_solutions.npz"
 PAPER_TF = 14.58  # the paper's example: t_f* = 14.58 s, optimal cost 18.63, MPC cost 32.31
 
 

@@ -6,7 +6,7 @@
     python experiments/paper_experiments.py fig5 --n 100 --seed 1 --ks 20,60
 
 - table1: Alg. 1 (free-time solve from the trivial path) for t_f guesses 4, 8, ..., 24, all
-  guesses in one batch of n * 6 paths; the paper's Table 1 (read from its .tex) beside ours.
+  guesses in one batch of n * 6 paths; the paper's Table 1 (`PAPER_TABLE1`) beside ours.
 - fig2: Alg. 2 (fixed-time solve at t_f = guess, then the free-time solve from it) for t_f
   guesses 4, 8, ..., 32: the fixed-time and the free-time success rates.
 - fig3: Alg. 3 (space marching in K steps at t_f = 24, then the free-time solve) for
@@ -28,7 +28,6 @@ prints as its last line one JSON object of its numbers. Paths run in chunks of a
 import argparse
 import csv
 import json
-import re
 import sys
 import time
 from pathlib import Path
@@ -46,7 +45,10 @@ from landing_jax.continuation import algorithm_1, algorithm_2, algorithm_3  # no
 from landing_jax.models import Quadrotor  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
 
-PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "optimal_landing_paper.tex"
+#: The paper's Table 1, {t_f guess: success rate} of its Alg. 1 (bvp4c from the zero path), as
+#: printed in Zang et al., "A Machine Learning Enhanced Algorithm for the Optimal Landing
+#: Problem", section 3.1 (Baseline method for the TPBVP), Table 1.
+PAPER_TABLE1 = {4.0: 0.03, 8.0: 0.04, 12.0: 0.0, 16.0: 0.0, 20.0: 0.01, 24.0: 0.01}
 
 
 # ---- helpers -----------------------------------------------------------------------------------
@@ -58,27 +60,6 @@ def parse_floats(text: str) -> list[float]:
 
 def parse_ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v.strip()]
-
-
-def paper_table1(path: Path) -> dict[float, float]:
-    """Return {t_f guess: success rate} from the paper's Table 1 (tab:direct), {} if not found."""
-    if not path.exists():
-        return {}
-    tex = path.read_text()
-    match = re.search(r"\\begin\{tabular\}(.*?)\\end\{tabular\}\\label\{tab:direct\}", tex, re.S)
-    if match is None:
-        return {}
-    guesses, rates = None, None
-    for line in match.group(1).splitlines():
-        cells = [c.strip() for c in line.replace("\\\\", "").replace("\\bottomrule", "")
-                 .replace("\\midrule", "").split("&")]
-        if "initial guess" in cells[0]:
-            guesses = [float(c) for c in cells[1:]]
-        elif "success rate" in cells[0]:
-            rates = [float(c.replace("\\%", "")) / 100.0 for c in cells[1:]]
-    if guesses is None or rates is None or len(guesses) != len(rates):
-        return {}
-    return dict(zip(guesses, rates))
 
 
 def chunks(total: int, batch: int) -> tuple[int, int]:
@@ -184,7 +165,7 @@ def table1(args) -> dict:
     t0 = time.perf_counter()
     out, times = run_chunked(fn, big_x0, big_tf, args.batch)
     wall = time.perf_counter() - t0
-    paper = paper_table1(Path(args.paper))
+    paper = PAPER_TABLE1
     ok = out["status"] == Status.SUCCESS
     rows, rates, counts = [], [], []
     for g, guess in enumerate(guesses):
@@ -286,7 +267,7 @@ def fig2(args) -> dict:
     for guess, fr, fe, c in zip(guesses, fixed_rates, free_rates, counts):
         fails = ", ".join(f"{k} {v}" for k, v in c.items() if k != "SUCCESS")
         print(f"{guess:9g} | {fmt_rate(fr)} | {fmt_rate(fe)} | {fails}")
-    print("(the paper gives Fig. 2 as an image only: no numbers to compare in the .tex)")
+    print("(the paper gives Fig. 2 as an image only: no numbers to compare)")
     return dict(experiment="fig2", **common(args), guess=args.guess, tf_guesses=guesses,
                 fixed_success_rate=fixed_rates, free_success_rate=free_rates,
                 free_failures_after_fixed_success=counts, wall_s=wall, chunk_s=times)
@@ -477,8 +458,6 @@ def main(argv=None) -> int:
         p.add_argument("--guess", default="straight", choices=["straight", "zero"],
                        help="trivial initial path: x linear x0 -> 0 with zero costate "
                             "(default), or the paper's all-zero path")
-        if name == "table1":
-            p.add_argument("--paper", default=str(PAPER_TEX), help="the paper's .tex")
     p = sub.add_parser("fig3", help="Alg. 3 success and time per path vs K (Fig. 3)")
     add_common(p)
     p.add_argument("--ks", default="10,20,40,60", help="comma-separated marching steps K")

@@ -6,8 +6,9 @@ One value network per training-set size is fitted to the optimal cost-to-go of t
 of a dataset (`landing_jax.data`), 20 states per path evenly spaced in time, as in the paper;
 each size is trained twice: with the paper's value-only loss (mu = 0) and with the value +
 costate loss mse(V) + mu mse(grad V, lambda) (`--mu`, default 1). The closed loops are
-integrated from the first `--n-test` held-out initial states of the independent reference
-solutions (../shared/reference) on [0, t_f*], t_f* their optimal final time, and compared with
+integrated from the first `--n-test` held-out initial states of the reference solutions
+(tests/data/reference_solutions.npz: SciPy solutions made by experiments/make_test_data.py,
+independent of the JAX solver) on [0, t_f*], t_f* their optimal final time, and compared with
 the optimal paths: landing error |g(x(t_f*))| (distance to the terminal set), distance to the pad
 |p(t_f*)|, lowest altitude (the model has no ground: a closed loop that misses the pad flies on
 through the landing plane), and cost ratio = closed-loop cost on [0, t_f*] / optimal cost (only
@@ -65,7 +66,7 @@ from landing_jax.models import Quadrotor  # noqa: E402
 from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-REFERENCE = ROOT.parent / "shared" / "reference" / "scipy_pmp_reference.npz"
+REFERENCE = ROOT / "tests" / "data" / "reference_solutions.npz"
 
 
 def subsample_pairs(pairs: dict, n_rows: int, states_per_path: int) -> dict:

@@ -1,4 +1,4 @@
-"""Test configuration: float64 everywhere, and the shared reference solutions as a fixture."""
+"""Test configuration: float64 everywhere, and the reference solutions as a fixture."""
 
 import atexit
 import os
@@ -68,17 +68,21 @@ def pytest_collection_modifyitems(config, items):
                                  item.path.name == "test_notebooks.py"))
 
 
-#: Independent SciPy solutions of the quadrotor landing problem (see the README beside it).
-REFERENCE_PATH = (
-    Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
-)
+#: Optimal landings solved by the SciPy baseline (`landing_jax.baselines.scipy_quadrotor`, no
+#: JAX), made by `python experiments/make_test_data.py`; its docstring describes the layout.
+REFERENCE_PATH = Path(__file__).resolve().parent / "data" / "reference_solutions.npz"
 
 
 @pytest.fixture(scope="session")
 def reference() -> dict[str, np.ndarray]:
-    """The reference solutions as a dict of arrays; skips the test when the file is absent."""
+    """The reference solutions as a dict of arrays. The file is part of the repository: a
+    missing file is an error, not a reason to skip the tests that check against it."""
     if not REFERENCE_PATH.exists():
-        pytest.skip(f"reference solutions not found at {REFERENCE_PATH}")
+        pytest.fail(
+            f"reference solutions not found at {REFERENCE_PATH}; generate them with "
+            "`python experiments/make_test_data.py`",
+            pytrace=False,
+        )
     with np.load(REFERENCE_PATH) as data:
         return {key: data[key] for key in data.files}
 

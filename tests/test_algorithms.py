@@ -65,7 +65,7 @@ def test_algorithm_2_on_the_analytic_problem_is_strict_and_masks_failed_warm_sta
 
 
 def test_algorithm_3_geometric_solves_low_altitude_states_and_finds_the_reference_tf(reference):
-    """Four reference states at z0 of 6-9 m (t_f* 8.7-9.9 s), 8 geometric steps from s = 0.01,
+    """Four reference states at z0 of 6-8 m (t_f* 7.8-9.2 s), 8 geometric steps from s = 0.01,
     t_f guess 10: every march reaches x0 and the free-time solve finds the reference t_f.
     A second t_f guess (24, as in the paper) reuses the compiled program; whatever succeeds
     from it is the same extremal, and a success always has t_f > 0."""

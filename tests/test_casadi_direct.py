@@ -8,8 +8,8 @@ pytest.importorskip("casadi")
 
 from landing_jax.baselines import casadi_direct  # noqa: E402
 
-#: A reference state (z0 = 25.8 m, yaw turn) on which the reference extremal is also the direct
-#: method's optimum: at N = 50 the costs differ by -2.7e-6 relative (discretisation, order 4).
+#: A reference state (z0 = 26.9 m, yaw turn) on which the reference extremal is also the direct
+#: method's optimum: at N = 50 the costs differ by the discretisation error (order 4) only.
 REFERENCE_INDEX = 2
 
 

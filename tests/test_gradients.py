@@ -18,7 +18,7 @@ from landing_jax.bvp import CollocationSolver, implicit_solution
 from landing_jax.models import Quadrotor
 from landing_jax.ocp import LandingArgs, PontryaginBVP, path_cost
 
-INDEX, N_NODES = 17, 101
+INDEX, N_NODES = 9, 101
 COMPONENTS = [0, 2, 4, 6, 8, 10]  # x, z, v_y, phi, psi, q
 VALUE_STEP = 1e-3  # differences of the cost in each component, against lambda(0)
 STEP = 1e-4  # differences along random directions, against the implicit gradients

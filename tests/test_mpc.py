@@ -1,6 +1,6 @@
 """Specifications of the MPC baseline (landing_jax.control): it tracks an optimal landing.
 
-The closed loops run on the two shortest reference paths (t_f about 8.7 s) and share one
+The closed loops run on the two shortest reference paths (t_f under 9 s) and share one
 compiled closed loop (one static n_steps; the end time is a traced argument).
 """
 
@@ -13,7 +13,7 @@ import pytest
 from landing_jax.control import MPC, ClosedLoop, default_weights, reference_from_costates
 from landing_jax.models import Quadrotor
 
-N_STEPS = 100  # 10 s: the two shortest references (t_f = 8.71, 8.75 s) and a little more
+N_STEPS = 100  # 10 s: the two shortest references (t_f = 7.84, 8.57 s) and a little more
 OVERTIME = 1.0  # stop at t_f + 1 s if not landed
 
 
@@ -133,8 +133,7 @@ def test_closed_loop_from_an_optimal_start_tracks_lands_and_costs_at_least_the_o
         assert bool(run.landed) and float(run.landing_error) <= setup["mpc"].landing_tolerance
         assert reference["tf"][i] - 0.3 < float(run.landing_time) < reference["tf"][i] + OVERTIME
         # a feasible landing cannot beat the optimum (tolerance: it lands to 1e-2 only, and the
-        # reference is solved to tol 1e-3); tracking the optimal path keeps it close to it (these
-        # two short paths measure 2-4% above it)
+        # reference is solved to tol 1e-3); tracking the optimal path keeps it close to it
         assert reference["cost"][i] * 0.995 < float(run.cost) < reference["cost"][i] * 1.08
 
 

@@ -24,7 +24,7 @@ from landing_jax.cli import main
 #: The full pipeline (the homotopies from the origin) alone: the fast path through the library
 #: has its own specification (tests/test_warmstart.py).
 OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default", library=None)
-REFERENCE_ROW = 3  # moderate altitude, t_f* about 17 s
+REFERENCE_ROW = 3  # moderate altitude, t_f* about 14 s
 #: A state of S0 (sample 24 of `sample_initial_states(jax.random.key(2024), 1000)`) with psi0
 #: near -pi. Marching straight to it reaches the extremal that turns +3.32 rad in yaw (cost
 #: 24.43157); marching to the same state wrapped to psi0 + 2 pi reaches the one turning -3.37 rad

@@ -1,7 +1,5 @@
 """Tests of the SciPy baseline: the generated canonical system and the solve_bvp wrappers."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -10,7 +8,6 @@ pytest.importorskip("scipy")
 from landing_jax.baselines import scipy_quadrotor as sq  # noqa: E402
 
 PARAMS = sq.DEFAULT_PARAMS
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "scipy_pmp_reference.npz"
 
 
 # --- an independent, hand-written model (the formulas of the paper, section 2.2) -------------
@@ -161,15 +158,7 @@ def test_cost_of_a_hovering_path():
 
 # --- against the reference solutions -----------------------------------------------------------
 
-PATHS = (0, 4, 37)  # a long, a high-altitude and a short (t_f = 8.7) reference
-
-
-@pytest.fixture(scope="module")
-def reference():
-    if not REFERENCE.exists():
-        pytest.skip(f"reference solutions not found at {REFERENCE}")
-    with np.load(REFERENCE) as data:
-        return {key: data[key] for key in ("x0", "tf", "cost", "tau", "x", "lam")}
+PATHS = (5, 14, 13)  # a long (t_f = 22.3), a high-altitude (z0 = 92 m) and a short (t_f = 7.8) reference
 
 
 def _reference_path(reference, i):
@@ -219,7 +208,7 @@ def test_free_time_reproduces_reference(reference, i, condition):
 
 
 def test_space_marching_reaches_reference(reference):
-    i = 37  # low altitude (z0 = 7.4 m): a short march suffices
+    i = 13  # low altitude (z0 = 6.5 m): a short march suffices
     res = sq.space_marching(reference["x0"][i], tf_guess=12.0, K=5)
     assert res.success, res.failure
     assert res.failure is None and res.failed_step is None
@@ -229,7 +218,7 @@ def test_space_marching_reaches_reference(reference):
 
 
 def test_space_marching_reports_the_failing_stage(reference):
-    i = int(np.argmax(reference["x0"][:, 2]))  # z0 = 93 m in one step from the zero path
+    i = int(np.argmax(reference["x0"][:, 2]))  # z0 = 99 m in one step from the zero path
     res = sq.space_marching(reference["x0"][i], K=1, max_nodes=300)
     assert not res.success
     assert res.failed_step == 1 and res.n_solves == 1 and res.fixed is None

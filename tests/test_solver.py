@@ -1,5 +1,5 @@
 """The batched collocation solver: accuracy and order on an analytic problem, agreement with
-scipy.integrate.solve_bvp on the quadrotor, free final time against the shared references, and
+scipy.integrate.solve_bvp on the quadrotor, free final time against the reference solutions, and
 honest per-path statuses in a batch that mixes solvable and unsolvable problems."""
 
 import equinox as eqx
@@ -105,7 +105,7 @@ def test_fixed_time_quadrotor_landings_agree_with_scipy_solve_bvp():
 def test_free_time_quadrotor_reproduces_the_reference_final_time_and_cost(reference):
     """Warm-started from reference optima (t_f guess 5% off), the free-time solve at tol 1e-3
     returns the references' t_f and cost, H is constant along the path, and H(t_f) = 0."""
-    indices = [0, 17, 42, 70]
+    indices = [0, 5, 7, 9]
     x0, tf, y = reference_guess(reference, indices, 101)
     bvp = PontryaginBVP(Quadrotor(), free_time=True)
     solver = CollocationSolver(tol=1e-3, adapt_initial_mesh=True)

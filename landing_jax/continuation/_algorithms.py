@@ -10,7 +10,8 @@ The trivial guess. The paper's Alg. 1 sets x(t) = lambda(t) = 0 on the whole pat
 (`guess="straight"`) these functions use `straight_guess` instead: x linear from x0 at tau = 0
 to the terminal state (the origin) at tau = 1, zero costate, on a uniform mesh, which satisfies
 x(0) = x0. `guess="zero"` gives the paper's literal all-zero path. Both end at the origin with
-zero costate, an equilibrium of the state-costate system (../shared/notes/findings.md): with the
+zero costate, an equilibrium of the state-costate system (u* is the hover control there, so
+x' = 0; the running cost does not depend on x, so lambda' = -lambda^T f_x = 0): with the
 free-time condition written H(1) = 0 ("hamiltonian") the Newton matrix there has a zero row, so
 Alg. 1 fails with SINGULAR_JACOBIAN on every state; the paper's time-scaled t_f H(1) = 0
 ("scaled_hamiltonian", the default here) does not have that zero row.

@@ -6,9 +6,9 @@ problems are close, so most steps need no new Jacobian. A path whose step fails 
 solved again) and reported with the step at which it failed.
 
 Schedules: the paper's uniform s_k = k / K, and a geometric one from `start` to 1. The
-geometric march (measured in ../shared/notes/findings.md: 91/100 successes vs 55/100 for
-uniform steps with K = 60) makes the first states tiny, so that t_f = 24 is not absurdly long
-for them, and then grows each step by a constant factor.
+geometric march makes the first states tiny, so that t_f = 24 is not absurdly long for them (a
+uniform march often fails at its first step, a state 1-2 m from the origin: far too close for a
+24 s landing), and then grows each step by a constant factor.
 """
 
 import equinox as eqx
