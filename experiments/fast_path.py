@@ -1,6 +1,6 @@
 """The fast path alone (warm starts from the library, no fallback) on N uniform states of S0.
 
-    python experiments/fast_path.py --n 256 --neighbours 2 --attempts 2 --max-trials 24
+    python experiments/fast_path.py --n 256 --neighbours 2 --attempts 2 --max-trials 24 [--nearest]
 
 Runs `LandingPipeline.warm_call` on `--n` states (seed 7, the states of bench_pipeline.py),
 once to compile and once timed, and reports the share of states it solves (every success
@@ -42,7 +42,8 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--neighbours", type=int, default=2)
     parser.add_argument("--attempts", type=int, default=2, help="starts per candidate")
-    parser.add_argument("--by-turn", action="store_true", help="neighbours by yaw-turn direction")
+    parser.add_argument("--nearest", action="store_true",
+                        help="the nearest neighbours, not the nearest of each yaw-turn direction")
     parser.add_argument("--mesh-refinements", type=int, default=1,
                         help="mesh refinement rounds of the final solve")
     parser.add_argument("--against", help="another run's JSON, to compare costs with")
@@ -54,7 +55,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     pipeline = default_pipeline(library=args.library, warm_neighbours=args.neighbours,
-                                warm_attempts=args.attempts, warm_by_turn=args.by_turn,
+                                warm_attempts=args.attempts, warm_by_turn=not args.nearest,
                                 warm_mesh_refinements=args.mesh_refinements,
                                 warm_nodes=args.warm_nodes,
                                 warm_control=WarmMarch(first_step=args.first_step,
@@ -71,7 +72,7 @@ def main(argv=None):
     ok = np.asarray(sol.success)
     out = {
         "n": args.n, "neighbours": args.neighbours, "attempts": args.attempts,
-        "by_turn": args.by_turn, "mesh_refinements": args.mesh_refinements,
+        "by_turn": not args.nearest, "mesh_refinements": args.mesh_refinements,
         "max_trials": args.max_trials,
         "first_step": args.first_step, "warm_nodes": args.warm_nodes,
         "library_size": pipeline.library.size, "devices": len(jax.devices()),

@@ -28,7 +28,7 @@ from ._solution import LandingSolution
 
 
 @eqx.filter_jit
-def _run_full(pipeline: LandingPipeline, x0):
+def run_full(pipeline: LandingPipeline, x0):
     return pipeline(x0)
 
 
@@ -47,7 +47,7 @@ def _run_on_mesh(fn, x0, mesh: Mesh):
 def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None):
     fn = pipeline.warm_call if warm else pipeline
     if mesh is None or x0.shape[0] % mesh.shape["batch"]:
-        return (_run_warm if warm else _run_full)(pipeline, x0)
+        return (_run_warm if warm else run_full)(pipeline, x0)
     x0 = jax.device_put(x0, NamedSharding(mesh, PartitionSpec("batch")))
     return _run_on_mesh(fn, x0, mesh)
 
@@ -60,18 +60,13 @@ def fallback_size(batch: int, n_devices: int = 1) -> int:
     return -(-size // n_devices) * n_devices if batch % n_devices == 0 else size
 
 
-def _with_fast_path(solution: LandingSolution, value) -> LandingSolution:
-    flag = jnp.broadcast_to(jnp.asarray(value), solution.success.shape) & solution.success
-    return eqx.tree_at(lambda s: s.fast_path, solution, flag, is_leaf=lambda x: x is None)
-
-
 def solve_cascade(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> LandingSolution:
     """Return the `LandingSolution` of the padded batch x0 (B, 12): `warm_call` on every row,
     then `__call__` on the rows it failed, in sub-batches of `fallback_size(B)` rows; each
     stage split over the devices of `mesh` where given."""
     if pipeline.library is None:
-        return _with_fast_path(_stage(pipeline, x0, False, mesh), False)
-    fast = _with_fast_path(_stage(pipeline, x0, True, mesh), True)
+        return _stage(pipeline, x0, False, mesh)
+    fast = _stage(pipeline, x0, True, mesh)
     status = np.asarray(fast.status)
     bad_input = (status == Status.INVALID_INPUT) | (status == Status.SINGULAR_ATTITUDE)
     redo = np.flatnonzero((status != Status.SUCCESS) & ~bad_input)
@@ -88,6 +83,6 @@ def solve_cascade(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> La
         # Without its library the full pipeline is one program whatever library the fast path
         # used (the library's arrays are inputs of the program, and their shape is static).
         full = dataclasses.replace(pipeline, library=None)
-        slow = _with_fast_path(_stage(full, sub, False, mesh), False)
+        slow = _stage(full, sub, False, mesh)
         solution = jax.tree.map(lambda a, b: a.at[rows].set(b[: rows.size]), solution, slow)
     return solution

@@ -91,7 +91,8 @@ class LandingPipeline(eqx.Module):
       from the next unused neighbour: candidate c tries neighbours c, c + K, c + 2K, ...).
     - `warm_nodes`: mesh nodes of the warm march; `warm_control`: its step control.
     - `warm_by_turn`: with 2 neighbours, take the nearest landing that turns each way in yaw
-      (`LandingLibrary.nearest`) instead of the 2 nearest.
+      (`LandingLibrary.nearest`) instead of the 2 nearest: extremals of nearly equal cost that
+      turn opposite ways are common, and a march tends to stay on its neighbour's side.
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
@@ -119,7 +120,7 @@ class LandingPipeline(eqx.Module):
     warm_attempts: int = eqx.field(static=True, default=2)
     warm_nodes: int = eqx.field(static=True, default=41)
     warm_mesh_refinements: int = eqx.field(static=True, default=1)
-    warm_by_turn: bool = eqx.field(static=True, default=False)
+    warm_by_turn: bool = eqx.field(static=True, default=True)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
 
     def __check_init__(self):

@@ -2,20 +2,14 @@
 
 import dataclasses
 
-import equinox as eqx
 import jax
 from jaxtyping import ArrayLike
 
 from .._batching import _validated_x0, bucket_size, pad_rows
-from ._cascade import solve_cascade
+from ._cascade import run_full, solve_cascade
 from ._pipeline import LandingPipeline, _resolve_pipeline
 from ._sharding import batch_mesh
 from ._solution import LandingSolution
-
-
-@eqx.filter_jit
-def _run(pipeline: LandingPipeline, x0):
-    return pipeline(x0)
 
 
 def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> LandingSolution:
@@ -41,7 +35,7 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
     if isinstance(x0, jax.core.Tracer):
         # Under a transformation the host-side cascade cannot look at the results. Without its
         # library the full pipeline is the same program whatever library was given.
-        solution = _run(dataclasses.replace(pipeline, library=None), padded)
+        solution = run_full(dataclasses.replace(pipeline, library=None), padded)
     else:
         mesh = batch_mesh() if jax.local_device_count() > 1 else None
         solution = solve_cascade(pipeline, padded, mesh)
