@@ -9,7 +9,7 @@ from .._batching import MAX_BUCKET, MIN_BUCKET, _validated_x0, bucket_size, pad_
 from ._pipeline import _DEFAULT, LandingPipeline, _resolve_pipeline, default_pipeline  # noqa: F401
 from ._sharding import batch_mesh, solve_sharded
 from ._solution import LandingSolution
-from ._solve import _run, solve  # noqa: F401
+from ._solve import solve
 from ._verified import VerifiedLanding, refine_unverified, solve_chunked, solve_verified
 
 __all__ = ["LandingPipeline", "LandingSolution", "VerifiedLanding", "batch_mesh", "bucket_size",
