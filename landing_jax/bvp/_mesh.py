@@ -39,13 +39,12 @@ def rms_residuals(
     tau_mid = 0.5 * (tau[1:] + tau[:-1])
     offset = 0.5 * h * jnp.sqrt(3.0 / 7.0)
 
-    def relative_squared(t):
-        s, ds = hermite_evaluate(tau, y, f, t)
-        rhs = jax.vmap(bvp.rhs, in_axes=(0, 0, None, None))(t, s, p, args)
-        return jnp.sum(((ds - rhs) / (1.0 + jnp.abs(rhs))) ** 2, axis=-1)
-
-    r1 = relative_squared(tau_mid + offset)
-    r2 = relative_squared(tau_mid - offset)
+    # Both inner Lobatto points of every interval in one evaluation: one traced copy of the
+    # RHS instead of two (compile time).
+    t = jnp.concatenate([tau_mid + offset, tau_mid - offset])
+    s, ds = hermite_evaluate(tau, y, f, t)
+    rhs = jax.vmap(bvp.rhs, in_axes=(0, 0, None, None))(t, s, p, args)
+    r1, r2 = jnp.split(jnp.sum(((ds - rhs) / (1.0 + jnp.abs(rhs))) ** 2, axis=-1), 2)
     r_mid = jnp.sum((1.5 * interior / h[:, None] / (1.0 + jnp.abs(f_mid))) ** 2, axis=-1)
     return jnp.sqrt(0.5 * (32.0 / 45.0 * r_mid + 49.0 / 90.0 * (r1 + r2)))
 

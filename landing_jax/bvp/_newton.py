@@ -66,6 +66,10 @@ class CollocationSolver(eqx.Module):
       `tol` (solve_bvp uses 0.05).
     - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
       step by at least this factor; otherwise it is recomputed.
+    - `estimate_error`: compute the error estimate after Newton. Without it (for intermediate
+      continuation steps, whose solutions are only warm starts) `error` and `rms_residuals` are
+      NaN, no path is TOLERANCE_NOT_MET, and SUCCESS means that Newton converged with the
+      boundary residuals within `bc_tol`; the program is smaller and each solve cheaper.
     - `compaction`, `min_compacted_batch`: once no more than these fractions of the batch are
       still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
       below `min_compacted_batch` are not used): an iteration costs the whole batch, and a
@@ -85,6 +89,7 @@ class CollocationSolver(eqx.Module):
     chord_contraction: float = 0.5
     sigma: float = 0.2
     backtrack: float = 0.5
+    estimate_error: bool = eqx.field(static=True, default=True)
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
     min_compacted_batch: int = eqx.field(static=True, default=8)
 
@@ -265,6 +270,8 @@ class CollocationSolver(eqx.Module):
             )
         if n_nodes < 3:
             raise ValueError("the mesh needs at least 3 nodes")
+        if self.max_mesh_refinements > 0 and not self.estimate_error:
+            raise ValueError("mesh refinement needs the error estimate (estimate_error=True)")
         if self.adapt_initial_mesh:
             if lu is not None:
                 raise ValueError("adapt_initial_mesh moves the mesh, so a given `lu` would not match it")
@@ -281,13 +288,19 @@ class CollocationSolver(eqx.Module):
 
         def assess(tau, state, args):
             newton_res, bc_res, converged, finite = self._converged(bvp, tau, state.res)
-            errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
-                bvp, tau, state.y, state.p, args, state.res.f, state.res.f_mid, state.res.interior
-            )
-            error = jnp.max(errors, axis=-1)
-            finite = finite & jnp.isfinite(error) & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
+            finite = finite & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
+            if self.estimate_error:
+                errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+                    bvp, tau, state.y, state.p, args, state.res.f, state.res.f_mid, state.res.interior
+                )
+                error = jnp.max(errors, axis=-1)
+                finite = finite & jnp.isfinite(error)
+            else:
+                errors = jnp.full(tau.shape[:1] + (tau.shape[1] - 1,), jnp.nan, tau.dtype)
+                error = errors[:, 0]
             status = jnp.where(converged & ~finite, Status.NONFINITE, state.status)
-            status = jnp.where(converged & finite & (error > self.tol), Status.TOLERANCE_NOT_MET, status)
+            if self.estimate_error:
+                status = jnp.where(converged & finite & (error > self.tol), Status.TOLERANCE_NOT_MET, status)
             status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
             return status, errors, error, newton_res, bc_res
 
