@@ -44,6 +44,19 @@ def test_fixed_time_error_falls_at_fourth_order_as_the_mesh_doubles():
     assert np.all((orders > 3.5) & (orders < 4.5)), (errors, orders)
 
 
+def test_without_the_error_estimate_a_solve_reports_newton_convergence_alone():
+    """estimate_error=False (for continuation steps): the same Newton iterates, NaN error, and
+    SUCCESS where the estimate would say TOLERANCE_NOT_MET; refinement then is refused."""
+    x0, tf = np.array([[1.5, -0.8]]), 2.0
+    strict = _lq_fixed(5, x0, tf, CollocationSolver(tol=1e-6, max_mesh_refinements=0))
+    loose = _lq_fixed(5, x0, tf, CollocationSolver(tol=1e-6, max_mesh_refinements=0, estimate_error=False))
+    assert int(strict.status[0]) == Status.TOLERANCE_NOT_MET  # 5 nodes cannot meet 1e-6
+    assert int(loose.status[0]) == Status.SUCCESS and np.isnan(float(loose.error[0]))
+    np.testing.assert_array_equal(np.asarray(loose.y), np.asarray(strict.y))
+    with pytest.raises(ValueError, match="error estimate"):
+        _lq_fixed(5, x0, tf, CollocationSolver(max_mesh_refinements=1, estimate_error=False))
+
+
 def test_fixed_time_solution_and_cost_match_the_closed_form():
     """At tol 1e-6 on 41 nodes the whole interpolant and the cost are within 1e-6 of exact."""
     model = lq_problem()

@@ -46,6 +46,21 @@ class _NewtonState(eqx.Module):
     jacobians: Array
 
 
+class _RefineState(eqx.Module):
+    """A batch of solutions with their assessment, between mesh refinement rounds."""
+
+    tau: Array
+    state: _NewtonState
+    status: Array
+    errors: Array
+    error: Array
+    newton_res: Array
+    bc_res: Array
+    iterations: Array
+    jacobians: Array
+    rounds: Array
+
+
 class CollocationSolver(eqx.Module):
     """Batched Lobatto IIIA collocation with damped chord Newton and static-shape mesh adaptation.
 
@@ -312,7 +327,7 @@ class CollocationSolver(eqx.Module):
         state = self._newton(bvp, tau, y, p, args, active, lu, refresh)
         status, errors, error, newton_res, bc_res = assess(tau, state, args)
         status = jnp.where(active, status, Status.MAX_ITERATIONS)
-        carry = dict(
+        carry = _RefineState(
             tau=tau,
             state=state,
             status=status,
@@ -327,7 +342,7 @@ class CollocationSolver(eqx.Module):
         sub_batch = min(batch, max(1, int(round(self.refine_fraction * batch))))
 
         def pending(c):
-            return (c["status"] == Status.TOLERANCE_NOT_MET) & (c["rounds"] <= self.max_mesh_refinements)
+            return (c.status == Status.TOLERANCE_NOT_MET) & (c.rounds <= self.max_mesh_refinements)
 
         def refine_round(c):
             mask = pending(c)
@@ -336,16 +351,16 @@ class CollocationSolver(eqx.Module):
             active = mask[idx]
             sub = jax.tree_util.tree_map(lambda a: a[idx], c)
             sub_args = jax.tree_util.tree_map(lambda a: a[idx], args)
-            old = sub["state"]
-            new_tau = jax.vmap(mesh.equidistribute)(sub["tau"], sub["errors"])
+            old = sub.state
+            new_tau = jax.vmap(mesh.equidistribute)(sub.tau, sub.errors)
             new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
-                sub["tau"], old.y, old.res.f, new_tau
+                sub.tau, old.y, old.res.f, new_tau
             )
-            tau_s = _where(active, new_tau, sub["tau"])
+            tau_s = _where(active, new_tau, sub.tau)
             y_s = _where(active, new_y, old.y)
             new_state = self._newton(bvp, tau_s, y_s, old.p, sub_args, active, old.lu, active)
             status, errors, error, newton_res, bc_res = assess(tau_s, new_state, sub_args)
-            update = dict(
+            update = _RefineState(
                 tau=tau_s,
                 state=new_state,
                 status=status,
@@ -353,9 +368,9 @@ class CollocationSolver(eqx.Module):
                 error=error,
                 newton_res=newton_res,
                 bc_res=bc_res,
-                iterations=sub["iterations"] + new_state.iterations,
-                jacobians=sub["jacobians"] + new_state.jacobians,
-                rounds=sub["rounds"] + 1,
+                iterations=sub.iterations + new_state.iterations,
+                jacobians=sub.jacobians + new_state.jacobians,
+                rounds=sub.rounds + 1,
             )
             update = _where(active, update, sub)
 
@@ -367,19 +382,19 @@ class CollocationSolver(eqx.Module):
         if self.max_mesh_refinements > 0:  # else no refinement body is traced (compile time)
             carry = lax.while_loop(lambda c: jnp.any(pending(c)), refine_round, carry)
         c = carry
-        state = c["state"]
+        state = c.state
         return BVPSolution(
-            tau=c["tau"],
+            tau=c.tau,
             y=state.y,
             p=state.p,
             f=state.res.f,
-            status=c["status"],
-            iterations=c["iterations"],
-            jacobians=c["jacobians"],
-            mesh_refinements=c["rounds"] - 1,
-            error=c["error"],
-            rms_residuals=c["errors"],
-            bc_residual=c["bc_res"],
-            newton_residual=c["newton_res"],
+            status=c.status,
+            iterations=c.iterations,
+            jacobians=c.jacobians,
+            mesh_refinements=c.rounds - 1,
+            error=c.error,
+            rms_residuals=c.errors,
+            bc_residual=c.bc_res,
+            newton_residual=c.newton_res,
             lu=state.lu,
         )

@@ -16,11 +16,11 @@ loop took the march from 141 s to 85 s, with the same paths (experiments/march_c
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from .._compaction import compacting_while_loop, compaction_sizes
 from .._tree import where_batch as _where
-from ..bvp import CollocationSolver
+from ..bvp import BVPSolution, CollocationSolver
 from ..ocp import LandingArgs, PontryaginBVP
 from ._marching import MarchResult, initial_carry, straight_guess
 
@@ -39,6 +39,25 @@ class AdaptiveMarch(eqx.Module):
     # below `min_compacted_batch` rows are not used.
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25, 0.0625))
     min_compacted_batch: int = eqx.field(static=True, default=8)
+
+
+class _AdaptiveState(eqx.Module):
+    """Everything per path (x0 and tf included), so that the loop can move rows into smaller
+    batches."""
+
+    x0: Float[Array, "B n"]
+    tf: Float[Array, " B"]
+    sol: BVPSolution
+    has_solution: Bool[Array, " B"]  # a converged step exists (its lu is valid)
+    s: Float[Array, " B"]  # last converged s (0: none yet)
+    ratio: Float[Array, " B"]
+    running: Bool[Array, " B"]
+    reached: Bool[Array, " B"]
+    failed_step: Int[Array, " B"]
+    failed_status: Int[Array, " B"]
+    trials: Int[Array, " B"]
+    iterations: Int[Array, " B"]
+    jacobians: Int[Array, " B"]
 
 
 def adaptive_march(
@@ -69,14 +88,12 @@ def adaptive_march(
     guess = straight_guess(args_at(s_start, x0, tf).x0, x_end, tau[0])
     blank = initial_carry(solver, bvp, tau, guess, p, args_at(s_start, x0, tf))
     zeros = jnp.zeros(batch, jnp.int32)
-    # Everything per path lives in the carry (x0 and tf included), so that the loop can move
-    # rows into smaller batches.
-    state = dict(
+    state = _AdaptiveState(
         x0=x0,
         tf=tf,
         sol=blank,
-        has_solution=jnp.zeros(batch, bool),  # a converged step exists (its lu is valid)
-        s=jnp.zeros(batch, dtype),  # last converged s (0: none yet)
+        has_solution=jnp.zeros(batch, bool),
+        s=jnp.zeros(batch, dtype),
         ratio=jnp.full(batch, control.initial_ratio, dtype),
         running=active,
         reached=jnp.zeros(batch, bool),
@@ -87,42 +104,42 @@ def adaptive_march(
         jacobians=zeros,
     )
 
-    def body(c):
-        s_first = jnp.full_like(c["s"], control.start)
-        s_try = jnp.where(c["has_solution"], jnp.minimum(1.0, c["s"] * c["ratio"]), s_first)
-        prev = c["sol"]
+    def body(c: _AdaptiveState) -> _AdaptiveState:
+        s_first = jnp.full_like(c.s, control.start)
+        s_try = jnp.where(c.has_solution, jnp.minimum(1.0, c.s * c.ratio), s_first)
+        prev = c.sol
         no_params = jnp.zeros((s_try.shape[0], 0), dtype)
-        sol = solver.solve(bvp, prev.tau, prev.y, no_params, args_at(s_try, c["x0"], c["tf"]),
-                           lu=prev.lu, lu_valid=c["has_solution"], active=c["running"])
-        run = c["running"]
+        sol = solver.solve(bvp, prev.tau, prev.y, no_params, args_at(s_try, c.x0, c.tf),
+                           lu=prev.lu, lu_valid=c.has_solution, active=c.running)
+        run = c.running
         ok = run & sol.success
         fast = sol.iterations <= control.fast_iterations
-        grown = jnp.where(fast, jnp.minimum(c["ratio"] ** control.grow, control.max_ratio), c["ratio"])
+        grown = jnp.where(fast, jnp.minimum(c.ratio ** control.grow, control.max_ratio), c.ratio)
         # Step control in log s: ratio^grow after a fast success, sqrt(ratio) after a failure.
-        ratio = jnp.where(ok, grown, jnp.where(run, jnp.sqrt(c["ratio"]), c["ratio"]))
-        if_first = ~c["has_solution"] & run & ~sol.success
+        ratio = jnp.where(ok, grown, jnp.where(run, jnp.sqrt(c.ratio), c.ratio))
+        if_first = ~c.has_solution & run & ~sol.success
         # A failed very first step shrinks the starting s instead.
-        trials = c["trials"] + run
-        reached = c["reached"] | (ok & (s_try >= 1.0))
+        trials = c.trials + run
+        reached = c.reached | (ok & (s_try >= 1.0))
         gave_up = run & ~ok & ((ratio < control.min_ratio) | if_first | (trials >= control.max_trials))
         gave_up = gave_up | (run & ok & ~reached & (trials >= control.max_trials))
-        return dict(
-            x0=c["x0"],
-            tf=c["tf"],
+        return _AdaptiveState(
+            x0=c.x0,
+            tf=c.tf,
             sol=_where(ok, sol, prev),
-            has_solution=c["has_solution"] | ok,
-            s=jnp.where(ok, s_try, c["s"]),
+            has_solution=c.has_solution | ok,
+            s=jnp.where(ok, s_try, c.s),
             ratio=ratio,
             running=run & ~reached & ~gave_up,
             reached=reached,
-            failed_step=jnp.where(gave_up, trials - 1, c["failed_step"]),
-            failed_status=jnp.where(gave_up, sol.status, c["failed_status"]),
+            failed_step=jnp.where(gave_up, trials - 1, c.failed_step),
+            failed_status=jnp.where(gave_up, sol.status, c.failed_status),
             trials=trials,
-            iterations=c["iterations"] + jnp.where(run, sol.iterations, 0),
-            jacobians=c["jacobians"] + jnp.where(run, sol.jacobians, 0),
+            iterations=c.iterations + jnp.where(run, sol.iterations, 0),
+            jacobians=c.jacobians + jnp.where(run, sol.jacobians, 0),
         )
 
-    c = compacting_while_loop(lambda c: c["running"], body, state,
+    c = compacting_while_loop(lambda c: c.running, body, state,
                               compaction_sizes(batch, control.compaction, control.min_compacted_batch))
-    return MarchResult(c["sol"], c["reached"], c["failed_step"], c["failed_status"], c["trials"],
-                       c["iterations"], c["jacobians"])
+    return MarchResult(c.sol, c.reached, c.failed_step, c.failed_status, c.trials,
+                       c.iterations, c.jacobians)
