@@ -153,22 +153,27 @@ class LandingPipeline(eqx.Module):
         status = jnp.where(finite, Status.SUCCESS, Status.INVALID_INPUT)
         return jnp.where(finite & singular, Status.SINGULAR_ATTITUDE, status).astype(jnp.int32)
 
-    def __call__(self, x0: Float[Array, "B 12"]) -> LandingSolution:
-        """Solve the landing problem from each row of x0 (B, 12); see `LandingSolution`."""
-        batch = x0.shape[0]
-        dtype = x0.dtype
+    def _prepare(self, x0):
+        """Return (input status, valid rows, safe x0, safe x0 without gradient, the model in
+        x0's dtype, this pipeline with that model and no gradients): what both paths start from."""
         in_status = self.input_status(x0)
         valid = in_status == Status.SUCCESS
         # Bad rows are replaced by a harmless state so that nothing non-finite enters the batch;
         # they are reported failed with their input status.
-        safe_x0_d = jnp.where(valid[:, None], x0, jnp.zeros(12, dtype).at[2].set(10.0))
+        safe_x0_d = jnp.where(valid[:, None], x0, jnp.zeros(12, x0.dtype).at[2].set(10.0))
         # The solve itself is not differentiated (no gradients through Newton iterations or
         # homotopies): derivatives come from the implicit function theorem at the converged
         # solutions (`_differentiable`), with respect to x0 and the model's array fields.
         # float32 inputs run in float32 throughout (for GPU throughput): the model follows x0.
-        model = _as_dtype(self.model, dtype)
+        model = _as_dtype(self.model, x0.dtype)
         this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
-        safe_x0 = jax.lax.stop_gradient(safe_x0_d)
+        return in_status, valid, safe_x0_d, jax.lax.stop_gradient(safe_x0_d), model, this
+
+    def __call__(self, x0: Float[Array, "B 12"]) -> LandingSolution:
+        """Solve the landing problem from each row of x0 (B, 12); see `LandingSolution`."""
+        batch = x0.shape[0]
+        dtype = x0.dtype
+        in_status, valid, safe_x0_d, safe_x0, model, this = self._prepare(x0)
         tf_pred = jnp.clip(this.tf_predictor(safe_x0).astype(dtype), 1.0, 60.0)
 
         times = [jnp.full(batch, t, dtype) for t in self.march_times]
@@ -222,12 +227,7 @@ class LandingPipeline(eqx.Module):
             raise ValueError("warm_call needs a pipeline with a library")
         batch = x0.shape[0]
         dtype = x0.dtype
-        in_status = self.input_status(x0)
-        valid = in_status == Status.SUCCESS
-        safe_x0_d = jnp.where(valid[:, None], x0, jnp.zeros(12, dtype).at[2].set(10.0))
-        model = _as_dtype(self.model, dtype)
-        this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
-        safe_x0 = jax.lax.stop_gradient(safe_x0_d)
+        in_status, valid, safe_x0_d, safe_x0, _, this = self._prepare(x0)
         k, n_starts = self.warm_neighbours, self.warm_attempts
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
         # Candidate-major rows, as in `__call__`: row c * B + b starts from x0 b's c-th nearest
@@ -270,8 +270,7 @@ class LandingPipeline(eqx.Module):
         batch = x0.shape[0]
         dtype = x0.dtype
         n_cand = cand_tf.shape[0] // batch
-        model = _as_dtype(self.model, dtype)
-        this = _no_gradient(eqx.tree_at(lambda pipe: pipe.model, self, model))
+        *_, model, this = self._prepare(x0)
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
         free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
         if final_solver is None:
