@@ -8,11 +8,12 @@ problem, then the free-time solve), checks every candidate strictly, and keeps t
 verified extremal per x0.
 
 The default march is the adaptive one (per-path steps, small Newton budgets per step; a
-failed step is retried smaller): on 64 states it solved 64/64 against 47/64 for the geometric
-schedule with the same budgets and about 245/256 with large budgets at K = 30
-(experiments/compare_marching.py, experiments/bench_pipeline.py; README.md).
-Several extremals per state are common (findings.md), so comparing candidates is part of
-solving, not an extra.
+failed step is retried smaller), which solved more states than the geometric schedule with the
+same budgets (docs/results.md, "Marching designs"). Several extremals per state are common, so
+comparing candidates is part of solving, not an extra.
+
+`warm_call` is the fast path: continuation from solved landings of a library instead of from
+the origin (`landing_jax.solve` runs it first; see `landing_jax.pipeline._cascade`).
 """
 
 import math
@@ -44,9 +45,9 @@ from ..tf_predictor import AbstractTfPredictor, ConstantTfPredictor
 from ..warmstart import LandingLibrary
 from ._solution import LandingSolution
 
-#: The default `rotated_yaw` candidates: initial yaw turned to +-pi/2. With them the 30 states
-#: compared with a direct method all end within 2e-6 of its best cost; without them 2 of 30 were
-#: 3.8e-4 and 2.7e-3 above it (README.md, experiments/compare_direct.py).
+#: The default `rotated_yaw` candidates: initial yaw turned to +-pi/2, which reach yaw-turn
+#: branches that neither the straight nor the wrapped march reaches (docs/results.md, "Against a
+#: direct method").
 ROTATED_YAW = (0.5 * math.pi, -0.5 * math.pi)
 
 #: |theta| above this is refused: the Euler-angle kinematics is singular at pi/2.
@@ -64,8 +65,8 @@ class LandingPipeline(eqx.Module):
       "predictor"; or "none"). The yaw angle is periodic and free at t_f, so x0 with
       psi0 - 2 pi sign(psi0) is the same landing problem, but marching to it from the origin
       turns the homotopy the other way round in yaw and often reaches the other yaw-turn
-      branch: without the copies, 4 of 30 states (all with psi0 near +-pi) ended 0.3-1.0%
-      above a direct method's optimum. A copy's solution is shifted back by 2 pi in psi, and
+      branch, which for psi0 near +-pi is often the cheaper one (docs/results.md). A copy's
+      solution is shifted back by 2 pi in psi, and
       the cheapest verified candidate is kept as for any other. Each copy adds B rows.
     - `rotated_yaw`: more candidates, marched with the predictor's t_f in Earth axes turned
       about the vertical so that the initial yaw is each of these angles (the problem is
@@ -241,8 +242,7 @@ class LandingPipeline(eqx.Module):
         )(index)
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
-                                         max_mesh_refinements=0, compaction=(),
-                                         estimate_error=False)
+                                         max_mesh_refinements=0, estimate_error=False)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
                            cand_x0, self.warm_control, active=cand_valid)
@@ -255,7 +255,7 @@ class LandingPipeline(eqx.Module):
                             (jnp.tile(fine_tau, (k * batch, 1)), fine_y))
         cand_tf = guess.p[:, 0]
         zero_turn = jnp.zeros(k * batch, dtype)
-        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, compaction=(),
+        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol,
                                          max_mesh_refinements=self.warm_mesh_refinements,
                                          adapt_initial_mesh=True)
         return self._finish(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
