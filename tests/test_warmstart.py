@@ -81,6 +81,12 @@ def test_nearest_by_turn_alternates_the_two_yaw_turn_directions(library):
         library.nearest(model, x0, 3, by_turn=True)
 
 
+def test_a_pipeline_that_cannot_alternate_turn_directions_is_refused():
+    with pytest.raises(ValueError, match="must be even"):
+        landing_jax.pipeline.default_pipeline(warm_neighbours=1, warm_attempts=3)
+    landing_jax.pipeline.default_pipeline(warm_neighbours=1, warm_attempts=3, warm_by_turn=False)
+
+
 def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):
     # Row b marches from a NaN start first (it cannot converge, so it gives up after its
     # trials) and then from a real neighbour: it must end where a march from that neighbour

@@ -310,12 +310,13 @@ class CollocationSolver(eqx.Module):
                 )
                 error = jnp.max(errors, axis=-1)
                 finite = finite & jnp.isfinite(error)
+                too_coarse = error > self.tol
             else:
                 errors = jnp.full(tau.shape[:1] + (tau.shape[1] - 1,), jnp.nan, tau.dtype)
                 error = errors[:, 0]
+                too_coarse = jnp.zeros_like(finite)
             status = jnp.where(converged & ~finite, Status.NONFINITE, state.status)
-            if self.estimate_error:
-                status = jnp.where(converged & finite & (error > self.tol), Status.TOLERANCE_NOT_MET, status)
+            status = jnp.where(converged & finite & too_coarse, Status.TOLERANCE_NOT_MET, status)
             status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
             return status, errors, error, newton_res, bc_res
 

@@ -39,11 +39,11 @@ def straight_guess(x_start: Float[Array, "B n"], x_end: Float[Array, " n"], tau:
 
 
 def initial_carry(solver, bvp, tau, y, p, args) -> BVPSolution:
-    """Return a `BVPSolution` holding the guess (tau, y) and zeros elsewhere (no valid `lu`):
+    """Return a `BVPSolution` holding the guess (tau, y, p) and zeros elsewhere (no valid `lu`):
     the carry of a homotopy loop before its first step."""
     shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, y, p, args))
     blank = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-    return eqx.tree_at(lambda s: (s.tau, s.y), blank, (tau, y))
+    return eqx.tree_at(lambda s: (s.tau, s.y, s.p), blank, (tau, y, p))
 
 
 class MarchResult(eqx.Module):

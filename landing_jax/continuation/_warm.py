@@ -38,7 +38,7 @@ from .._tree import where_batch as _where
 from ..bvp import BVPSolution, CollocationSolver
 from ..bvp import _staircase as staircase
 from ..ocp import LandingArgs, PontryaginBVP
-from ._marching import MarchResult
+from ._marching import MarchResult, initial_carry
 
 
 class WarmMarch(eqx.Module):
@@ -117,12 +117,10 @@ def warm_march(
     dtype = x_start.dtype
     starts_tf = tf.astype(dtype)
     active = jnp.ones(batch, bool) if active is None else active
-    p = starts_tf[:, :1]
-    args = LandingArgs(x_start[:, 0], starts_tf[:, 0])
-    # A placeholder solution (its factorisation is never used: `has_lu` is False).
-    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, y[:, 0], p, args, active=active))
-    start = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
-    start = eqx.tree_at(lambda s: (s.tau, s.y, s.p), start, (tau, y[:, 0], p))
+    # The first start as the carry (its placeholder factorisation is never used: `has_lu` is
+    # False until the polishing solve).
+    start = initial_carry(solver, bvp, tau, y[:, 0], starts_tf[:, :1],
+                          LandingArgs(x_start[:, 0], starts_tf[:, 0]))
     zeros = jnp.zeros(batch, jnp.int32)
     state = _WarmState(
         starts_x=x_start,

@@ -91,9 +91,11 @@ class LandingPipeline(eqx.Module):
       `warm_attempts`: starts per candidate (a candidate whose march gives up starts again
       from the next unused neighbour: candidate c tries neighbours c, c + K, c + 2K, ...).
     - `warm_nodes`: mesh nodes of the warm march; `warm_control`: its step control.
-    - `warm_by_turn`: with 2 neighbours, take the nearest landing that turns each way in yaw
-      (`LandingLibrary.nearest`) instead of the 2 nearest: extremals of nearly equal cost that
-      turn opposite ways are common, and a march tends to stay on its neighbour's side.
+    - `warm_by_turn`: draw the neighbours alternately from the landings that turn each way in
+      yaw, nearest first in each (`LandingLibrary.nearest`), instead of the nearest overall:
+      with 2 neighbours, one per turn direction. Extremals of nearly equal cost that turn
+      opposite ways are common, and a march tends to stay on its neighbour's side.
+      `warm_neighbours * warm_attempts` must then be even.
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
@@ -127,6 +129,10 @@ class LandingPipeline(eqx.Module):
     def __check_init__(self):
         if self.yaw_wrap not in ("none", "predictor", "all"):
             raise ValueError(f"yaw_wrap must be 'none', 'predictor' or 'all', got {self.yaw_wrap!r}")
+        if self.warm_by_turn and (self.warm_neighbours * self.warm_attempts) % 2:
+            raise ValueError("warm_by_turn draws neighbours from both yaw-turn directions in turn, so "
+                             "warm_neighbours * warm_attempts must be even, got "
+                             f"{self.warm_neighbours} * {self.warm_attempts}")
 
     def _wrapped(self) -> tuple[bool, ...]:
         """Per t_f candidate (march_times, then the predictor's): whether it gets a wrapped copy."""
