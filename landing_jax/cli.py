@@ -72,6 +72,7 @@ def _cmd_solve(args) -> int:
         x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.random))
     options = _solver_options(args)
     from ._status import status_messages
+    from .data._atomic import _atomic_savez
     from .pipeline import solve_chunked, solve_verified
 
     chunking = {"batch_size": args.batch_size, "progress": not args.no_progress}
@@ -91,9 +92,7 @@ def _cmd_solve(args) -> int:
     out["reason"] = status_messages(out["status"])
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **out)
-    tmp.replace(path)
+    _atomic_savez(path, out)
     n_ok = int(out["success"].sum())
     print(f"solved {n_ok}/{len(x0)} paths; wrote {path}")
     if refined:

@@ -81,10 +81,68 @@ def test_nearest_by_turn_alternates_the_two_yaw_turn_directions(library):
         library.nearest(model, x0, 3, by_turn=True)
 
 
+def test_nearest_with_a_turn_takes_only_the_landings_that_turn_that_way(library):
+    model = Quadrotor()
+    x0 = sample_initial_states(jax.random.key(96), 6)
+    turn = jnp.array([1, -1, 0, 1, -1, 0])
+    index = np.asarray(library.nearest(model, x0, 3, turn=turn))
+    yaw_turn = np.asarray(library.yaw_turn)
+    nearest = np.asarray(library.nearest(model, x0, library.size))
+    for b, way in enumerate(np.asarray(turn)):
+        kind = nearest[b] if way == 0 else nearest[b][(yaw_turn[nearest[b]] >= 0) == (way > 0)]
+        np.testing.assert_array_equal(index[b], kind[:3])
+
+
 def test_a_pipeline_that_cannot_alternate_turn_directions_is_refused():
     with pytest.raises(ValueError, match="must be even"):
-        landing_jax.pipeline.default_pipeline(warm_neighbours=1, warm_attempts=3)
+        landing_jax.pipeline.default_pipeline(warm_neighbours=1, warm_attempts=3, warm_by_turn=True)
     landing_jax.pipeline.default_pipeline(warm_neighbours=1, warm_attempts=3, warm_by_turn=False)
+
+
+def _fake_solution(success, status, cost, turn, candidate):
+    """A LandingSolution of B rows with the given per-row fields and yaw turn, 3 samples."""
+    b = len(success)
+    x = np.zeros((b, 3, 12))
+    x[:, 0, 8] = 0.5
+    x[:, -1, 8] = 0.5 + np.asarray(turn)
+    nan = lambda *shape: np.full((b, *shape), np.nan)
+    return landing_jax.LandingSolution(
+        x0=np.zeros((b, 12)), success=np.asarray(success), status=np.asarray(status, np.int32),
+        tf=np.ones(b), cost=np.asarray(cost, float), t=nan(3), x=x, lam=nan(3, 12), u=nan(3, 4),
+        thrust=nan(3, 4), cost_to_go=nan(3), in_initial_set=np.ones(b, bool), error=np.zeros(b),
+        iterations=np.zeros(b, np.int32), homotopy_steps=np.zeros(b, np.int32),
+        candidate=np.asarray(candidate, np.int32), fast_path=np.asarray(success))
+
+
+def test_the_second_fast_path_solve_goes_to_rows_that_turn_far_or_failed_the_other_way(library):
+    from landing_jax.pipeline._cascade import other_way_rows
+    pipeline = landing_jax.pipeline.default_pipeline(warm_other_way=2.0)
+    s, fail = Status.SUCCESS, Status.CONTINUATION_FAILED
+    first = _fake_solution(success=[True, True, True, False, False],
+                           status=[s, s, s, fail, Status.INVALID_INPUT],
+                           cost=[1.0, 1.0, 1.0, np.nan, np.nan], turn=[0.3, 2.5, -3.0, np.nan, np.nan],
+                           candidate=[0, 0, 0, -1, -1])
+    x0 = np.asarray(sample_initial_states(jax.random.key(95), 5))
+    rows, turn = other_way_rows(pipeline, x0, first)
+    np.testing.assert_array_equal(rows, [1, 2, 3])  # not the small turn, not the bad input
+    nearest = np.asarray(library.nearest(Quadrotor(), jnp.asarray(x0[3:4]), 1))[0, 0]
+    np.testing.assert_array_equal(turn, [-1, 1, -1 if library.yaw_turn[nearest] >= 0 else 1])
+
+
+def test_the_cheaper_verified_of_the_two_fast_path_solves_is_kept():
+    from landing_jax.pipeline._cascade import keep_cheaper
+    s, fail = Status.SUCCESS, Status.CONTINUATION_FAILED
+    first = _fake_solution([True, True, True, False], [s, s, s, fail], [1.0, 2.0, 3.0, np.nan],
+                           [3.0, 3.0, 3.0, np.nan], [0, 0, 0, -1])
+    # Rows 1, 2, 3 solved again (as rows 0, 1, 2 of the second batch; row 3 there is padding):
+    # cheaper, failed, and solved where the first failed.
+    second = _fake_solution([True, False, True, False], [s, fail, s, Status.INVALID_INPUT],
+                            [1.5, np.nan, 4.0, np.nan], [-3.0, np.nan, -3.0, np.nan], [0, -1, 0, -1])
+    kept = keep_cheaper(first, np.array([1, 2, 3]), second, offset=1)
+    np.testing.assert_array_equal(np.asarray(kept.cost), [1.0, 1.5, 3.0, 4.0])
+    np.testing.assert_array_equal(np.asarray(kept.candidate), [0, 1, 0, 1])
+    np.testing.assert_array_equal(np.asarray(kept.success), [True, True, True, True])
+    np.testing.assert_allclose(np.asarray(kept.x[:, -1, 8] - kept.x[:, 0, 8]), [3.0, -3.0, 3.0, -3.0])
 
 
 def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):

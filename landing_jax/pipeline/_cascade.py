@@ -1,6 +1,8 @@
 """The cascade: warm starts from the library first, the homotopies from the origin after.
 
-The fast path (`LandingPipeline.warm_call`) solves the whole batch; only the rows it fails
+The fast path (`LandingPipeline.warm_call`) solves the whole batch, and once more, from the
+library landings that turn the other way in yaw, the rows whose solution turns far
+(`LandingPipeline.warm_other_way`) or that it failed (`solve_fast`); only the rows it fails
 (other than bad input, which fails alone either way) go, gathered into sub-batches of one
 fixed size, to the full pipeline (`LandingPipeline.__call__`), whose program is compiled only
 when some batch needs it. So reliability cannot fall below the full pipeline's, and each row
@@ -33,23 +35,78 @@ def run_full(pipeline: LandingPipeline, x0):
 
 
 @eqx.filter_jit
-def _run_warm(pipeline: LandingPipeline, x0):
-    return pipeline.warm_call(x0)
+def _run_warm(pipeline: LandingPipeline, x0, turn):
+    return pipeline.warm_call(x0, turn)
 
 
 @eqx.filter_jit
-def _run_on_mesh(fn, x0, mesh: Mesh):
+def _run_on_mesh(fn, args, mesh: Mesh):
     spec = PartitionSpec("batch")
     # check_vma=False: every device's rows are independent problems (see `solve_sharded`).
-    return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)(x0)
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,) * len(args), out_specs=spec,
+                         check_vma=False)(*args)
 
 
-def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None):
-    fn = pipeline.warm_call if warm else pipeline
+def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=None):
+    """Run `warm_call` (with `turn`, zeros by default: one program for both fast-path solves)
+    or `__call__` on x0, split over `mesh` where given."""
+    if warm:
+        turn = jnp.zeros(x0.shape[0], jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
+        fn, args = pipeline.warm_call, (x0, turn)
+    else:
+        fn, args = pipeline, (x0,)
     if mesh is None or x0.shape[0] % mesh.shape["batch"]:
-        return (_run_warm if warm else run_full)(pipeline, x0)
-    x0 = jax.device_put(x0, NamedSharding(mesh, PartitionSpec("batch")))
-    return _run_on_mesh(fn, x0, mesh)
+        return _run_warm(pipeline, *args) if warm else run_full(pipeline, *args)
+    args = tuple(jax.device_put(a, NamedSharding(mesh, PartitionSpec("batch"))) for a in args)
+    return _run_on_mesh(fn, args, mesh)
+
+
+def other_way_rows(pipeline: LandingPipeline, x0, first: LandingSolution):
+    """Return (rows, turn): the rows of x0 that get the second fast-path solve, and the yaw-turn
+    direction (+-1) its landings are drawn from: the rows whose first solution turns by more
+    than `pipeline.warm_other_way` in yaw (the other way round from it), and the rows it failed
+    for a reason other than bad input (the other way round from their nearest landing)."""
+    status = np.asarray(first.status)
+    bad_input = (status == Status.INVALID_INPUT) | (status == Status.SINGULAR_ATTITUDE)
+    x = np.asarray(first.x)
+    turn = x[:, -1, 8] - x[:, 0, 8]
+    success = np.asarray(first.success)
+    library = pipeline.library
+    nearest = np.asarray(library.nearest(pipeline.model, jnp.asarray(np.nan_to_num(x0)), 1))[:, 0]
+    nearest_turn = np.asarray(library.yaw_turn)[nearest]
+    far = success & (np.abs(np.where(success, turn, 0.0)) > pipeline.warm_other_way)
+    failed = ~success & ~bad_input
+    direction = np.where(success, -np.sign(np.where(success, turn, 0.0)), np.where(nearest_turn >= 0, -1, 1))
+    rows = np.flatnonzero(far | failed)
+    return rows, direction[rows].astype(np.int32)
+
+
+def keep_cheaper(first: LandingSolution, rows, second: LandingSolution, offset: int) -> LandingSolution:
+    """Return `first` with row rows[i] replaced by `second`'s row i where that is verified and
+    `first`'s is not or costs more; a replaced row's `candidate` is `offset` + its candidate."""
+    ok = np.asarray(second.success)[: rows.size]
+    first_ok = np.asarray(first.success)[rows]
+    cheaper = ok & ~(first_ok & (np.asarray(first.cost)[rows] <= np.asarray(second.cost)[: rows.size]))
+    take, source = rows[cheaper], np.flatnonzero(cheaper)
+    second = eqx.tree_at(lambda s: s.candidate, second, second.candidate + offset)
+    return jax.tree.map(lambda a, b: jnp.asarray(a).at[take].set(jnp.asarray(b)[source]), first, second)
+
+
+def solve_fast(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> LandingSolution:
+    """Return the fast path's `LandingSolution` of the batch x0 (B, 12): `warm_call` on every
+    row, then (unless `warm_other_way` is None) on the rows `other_way_rows` picks, gathered
+    into one batch of B rows (padded with NaN rows, which fail alone as bad input and cost
+    little), from the landings that turn the other way; per row the cheaper verified one."""
+    first = _stage(pipeline, x0, True, mesh)
+    if pipeline.warm_other_way is None:
+        return first
+    rows, turn = other_way_rows(pipeline, np.asarray(x0), first)
+    if rows.size == 0:
+        return first
+    pad = x0.shape[0] - rows.size
+    sub = jnp.concatenate([jnp.asarray(x0)[rows], jnp.full((pad, x0.shape[1]), jnp.nan, x0.dtype)])
+    second = _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)]))
+    return keep_cheaper(first, rows, second, pipeline.warm_neighbours)
 
 
 def fallback_size(batch: int, n_devices: int = 1) -> int:
@@ -61,12 +118,12 @@ def fallback_size(batch: int, n_devices: int = 1) -> int:
 
 
 def solve_cascade(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> LandingSolution:
-    """Return the `LandingSolution` of the padded batch x0 (B, 12): `warm_call` on every row,
-    then `__call__` on the rows it failed, in sub-batches of `fallback_size(B)` rows; each
-    stage split over the devices of `mesh` where given."""
+    """Return the `LandingSolution` of the padded batch x0 (B, 12): the fast path
+    (`solve_fast`) on every row, then `__call__` on the rows it failed, in sub-batches of
+    `fallback_size(B)` rows; each stage split over the devices of `mesh` where given."""
     if pipeline.library is None:
         return _stage(pipeline, x0, False, mesh)
-    fast = _stage(pipeline, x0, True, mesh)
+    fast = solve_fast(pipeline, x0, mesh)
     status = np.asarray(fast.status)
     bad_input = (status == Status.INVALID_INPUT) | (status == Status.SINGULAR_ATTITUDE)
     redo = np.flatnonzero((status != Status.SUCCESS) & ~bad_input)

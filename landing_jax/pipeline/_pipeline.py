@@ -21,7 +21,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 from .._status import Status
 from .._tree import where_batch
@@ -96,6 +96,12 @@ class LandingPipeline(eqx.Module):
       with 2 neighbours, one per turn direction. Extremals of nearly equal cost that turn
       opposite ways are common, and a march tends to stay on its neighbour's side.
       `warm_neighbours * warm_attempts` must then be even.
+    - `warm_other_way`: a yaw turn (rad). The fast path (`landing_jax.solve`) solves every row
+      once, then once more, from the landings that turn the other way in yaw, the rows whose
+      solution turns by more than this (and the rows it failed), and keeps the cheaper
+      verified solution: extremals that turn opposite ways compete where the turn is large,
+      and hardly where it is small, so the second solve goes only where it can pay. None: no
+      second solve.
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
@@ -119,11 +125,12 @@ class LandingPipeline(eqx.Module):
     n_times: int = eqx.field(static=True, default=100)
     refine_fraction: float = eqx.field(static=True, default=0.125)
     library: LandingLibrary | None = None
-    warm_neighbours: int = eqx.field(static=True, default=2)
-    warm_attempts: int = eqx.field(static=True, default=2)
+    warm_neighbours: int = eqx.field(static=True, default=1)
+    warm_attempts: int = eqx.field(static=True, default=4)
     warm_nodes: int = eqx.field(static=True, default=41)
     warm_mesh_refinements: int = eqx.field(static=True, default=1)
-    warm_by_turn: bool = eqx.field(static=True, default=True)
+    warm_by_turn: bool = eqx.field(static=True, default=False)
+    warm_other_way: float | None = eqx.field(static=True, default=1.0)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
 
     def __check_init__(self):
@@ -221,7 +228,7 @@ class LandingPipeline(eqx.Module):
                             cand_turn, cand_x0_d, cand_valid, march.iterations, march.steps,
                             fast_path=False)
 
-    def warm_call(self, x0: Float[Array, "B 12"]) -> LandingSolution:
+    def warm_call(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"] | None = None) -> LandingSolution:
         """Solve from each row of x0 by warm starts from the pipeline's `library` alone.
 
         Each x0 gets `warm_neighbours` candidates: its nearest library landings, turned about
@@ -229,7 +236,9 @@ class LandingPipeline(eqx.Module):
         `warm_nodes` nodes; then the same free-time solve, refinement, strict checks and
         choice of the cheapest candidate as `__call__`. Rows it fails are failures here
         (`landing_jax.solve` re-solves them with `__call__`). `candidate` is the candidate c of
-        the kept solution (its first start is the (c + 1)-th nearest landing)."""
+        the kept solution (its first start is the (c + 1)-th nearest landing). `turn` (B,), of
+        -1, 0 and +1, restricts rows to the landings that turn that way in yaw
+        (`LandingLibrary.nearest`); 0 leaves a row as the pipeline's fields say."""
         if self.library is None:
             raise ValueError("warm_call needs a pipeline with a library")
         batch = x0.shape[0]
@@ -239,7 +248,7 @@ class LandingPipeline(eqx.Module):
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
         # Candidate-major rows, as in `__call__`: row c * B + b starts from x0 b's c-th nearest
         # landing, and after a failed march from its (c + k)-th, (c + 2k)-th, ...
-        index = this.library.nearest(this.model, safe_x0, k * n_starts, self.warm_by_turn)  # (B, k R)
+        index = this.library.nearest(this.model, safe_x0, k * n_starts, self.warm_by_turn, turn)  # (B, k R)
         index = index.reshape(batch, n_starts, k).transpose(2, 0, 1).reshape(k * batch, n_starts)
         cand_x0 = jnp.tile(safe_x0, (k, 1))
         tau = jnp.linspace(0.0, 1.0, self.warm_nodes, dtype=dtype)

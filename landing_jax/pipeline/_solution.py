@@ -28,7 +28,8 @@ class LandingSolution(eqx.Module):
       solves; `homotopy_steps` (B,): continuation steps used; `candidate` (B,): which candidate
       homotopy gave the kept extremal (the order of `LandingPipeline`'s march_times, the
       predictor's t_f, then the yaw-wrapped copies, then the `rotated_yaw` candidates; for a
-      row solved by the fast path, the rank of the library neighbour it was continued from).
+      row solved by the fast path, the rank of the library neighbour it was continued from,
+      plus `warm_neighbours` where it came from the second, other-way solve).
     - `fast_path` (B,): the row was solved by warm starts from the library (no homotopy from
       the origin); None where unknown.
     """

@@ -83,27 +83,35 @@ class LandingLibrary(eqx.Module):
         return self.y[:, -1, 8] - self.y[:, 0, 8]
 
     def nearest(self, model: Quadrotor, x0: Float[Array, "B 12"], k: int,
-                by_turn: bool = False) -> Int[Array, "B k"]:
+                by_turn: bool = False, turn: Int[Array, " B"] | None = None) -> Int[Array, "B k"]:
         """Return the indices of the k library landings nearest to each x0 (nearest first).
 
         The distance is Euclidean in canonical coordinates scaled by `weights`. With `by_turn`
         (k even) the columns alternate between the nearest landings that turn one way in yaw
         (psi(t_f) >= psi(0)) and those that turn the other way, nearest first in each:
         extremals of nearly equal cost that turn opposite ways are common, and continuing from
-        a neighbour tends to stay on its side.
+        a neighbour tends to stay on its side. `turn` (B,) restricts rows: where it is +1 (-1)
+        only landings with psi(t_f) >= psi(0) (< psi(0)) count, nearest first; rows where it
+        is 0 are as without it.
         """
         w = self.weights.astype(x0.dtype)
         query = canonical(model, x0) * w
         keys = self.x0.astype(x0.dtype) * w
         d2 = (jnp.sum(query**2, -1)[:, None] - 2.0 * query @ keys.T + jnp.sum(keys**2, -1)[None])
-        if not by_turn:
-            return jax.lax.top_k(-d2, k)[1]
-        if k % 2:
-            raise ValueError(f"by_turn needs an even k, got {k}")
         left = self.yaw_turn >= 0
-        _, one_way = jax.lax.top_k(-jnp.where(left, d2, jnp.inf), k // 2)
-        _, other_way = jax.lax.top_k(-jnp.where(left, jnp.inf, d2), k // 2)
-        return jnp.stack([one_way, other_way], axis=-1).reshape(x0.shape[0], k)
+        if not by_turn:
+            index = jax.lax.top_k(-d2, k)[1]
+        else:
+            if k % 2:
+                raise ValueError(f"by_turn needs an even k, got {k}")
+            _, one_way = jax.lax.top_k(-jnp.where(left, d2, jnp.inf), k // 2)
+            _, other_way = jax.lax.top_k(-jnp.where(left, jnp.inf, d2), k // 2)
+            index = jnp.stack([one_way, other_way], axis=-1).reshape(x0.shape[0], k)
+        if turn is None:
+            return index
+        allowed = jnp.where(turn[:, None] > 0, left[None], ~left[None])
+        _, restricted = jax.lax.top_k(-jnp.where(allowed, d2, jnp.inf), k)
+        return jnp.where((turn == 0)[:, None], index, restricted)
 
     def warm_starts(
         self, model: Quadrotor, pmp: PontryaginSystem, x0: Float[Array, "B 12"],
