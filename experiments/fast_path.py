@@ -53,6 +53,10 @@ def main(argv=None):
                         help="yaw turn (rad) above which a state is solved again the other way; none: never")
     parser.add_argument("--mesh-refinements", type=int, default=1,
                         help="mesh refinement rounds of the final solve")
+    parser.add_argument("--other-way-trials", type=int, default=16,
+                        help="warm-march trials of the second solve, over all starts")
+    parser.add_argument("--refine-fraction", type=float, default=0.125,
+                        help="share of the batch re-solved on the 2N - 1 node mesh (0: none)")
     parser.add_argument("--against", help="another run's JSON, to compare costs with")
     parser.add_argument("--max-trials", type=int, default=24)
     parser.add_argument("--first-step", type=float, default=0.5)
@@ -65,6 +69,8 @@ def main(argv=None):
                                 warm_attempts=args.attempts, warm_by_turn=args.by_turn,
                                 warm_other_way=None if args.other_way == "none" else float(args.other_way),
                                 warm_mesh_refinements=args.mesh_refinements,
+                                warm_refine_fraction=args.refine_fraction,
+                                warm_other_way_trials=args.other_way_trials,
                                 warm_nodes=args.warm_nodes,
                                 warm_control=WarmMarch(first_step=args.first_step,
                                                        max_trials=args.max_trials))
@@ -85,7 +91,8 @@ def main(argv=None):
         sub = np.concatenate([x0[rows], np.full((pad, 12), np.nan)])
         t0 = time.perf_counter()
         second = jax.block_until_ready(
-            _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)])))
+            _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)]),
+                   np.full(x0.shape[0], pipeline.warm_other_way_trials, np.int32)))
         seconds["second"] = time.perf_counter() - t0
         return keep_cheaper(first, rows, second, pipeline.warm_neighbours), first, rows, second
 
@@ -105,6 +112,7 @@ def main(argv=None):
         "n": args.n, "neighbours": args.neighbours, "attempts": args.attempts,
         "by_turn": args.by_turn, "other_way": args.other_way, "second_rows": int(rows.size),
         "first_rate": float(np.asarray(first.success).mean()), "mesh_refinements": args.mesh_refinements,
+        "refine_fraction": args.refine_fraction, "other_way_trials": args.other_way_trials,
         "max_trials": args.max_trials,
         "first_step": args.first_step, "warm_nodes": args.warm_nodes,
         "library_size": pipeline.library.size, "devices": len(jax.devices()),
@@ -130,13 +138,15 @@ def main(argv=None):
     out["cost"] = listed(cost)
     first_x = np.asarray(first.x)
     out["first_cost"], out["first_turn"] = listed(first.cost), listed(first_x[:, -1, 8] - first_x[:, 0, 8])
-    second_cost = np.full(args.n, np.nan)
+    out["first_trials"] = listed(first.homotopy_steps)
+    second_cost, second_trials = np.full(args.n, np.nan), np.full(args.n, np.nan)
     if second is not None:
         second_cost[rows] = np.asarray(second.cost)[: rows.size]
-    out["second_cost"] = listed(second_cost)
+        second_trials[rows] = np.asarray(second.homotopy_steps)[: rows.size]
+    out["second_cost"], out["second_trials"] = listed(second_cost), listed(second_trials)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))
-    print(json.dumps({k: v for k, v in out.items() if not k.endswith(("cost", "turn"))}))
+    print(json.dumps({k: v for k, v in out.items() if not isinstance(v, list)}))
     return 0
 
 

@@ -29,7 +29,7 @@ from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
 
 B, N = int(sys.argv[1]), int(sys.argv[2])
 x0, tf, tr, yr = load_problems()
-pick = np.tile(np.arange(87), 10)[:B]
+pick = np.resize(np.arange(len(x0)), B)
 tau = jnp.tile(jnp.linspace(0, 1, N), (B, 1))
 y = jnp.asarray(interpolate_paths(tr, yr, np.linspace(0, 1, N))[pick])
 p = jnp.zeros((B, 0))
@@ -55,7 +55,15 @@ blocks = timeit("jacobian",
 timeit("jacobian avg", lambda tau, y, p, a, r: jax.vmap(lambda *z: colloc.jacobian(bvp, *z, False))(tau, y, p, a, r),
        tau, y, p, args, res)
 lu = timeit("factor", jax.vmap(st.factor), blocks)
-timeit("solve", lambda lu, r: jax.vmap(lambda lu_i, rr: st.solve(lu_i, *colloc.residual_vector(rr, 0)))(lu, r), lu, res)
+z = timeit("solve", lambda lu, r: jax.vmap(lambda lu_i, rr: st.solve(lu_i, *colloc.residual_vector(rr, 0)))(lu, r),
+           lu, res)
+# The batch-last layout: the factors regrouped once per factorisation, substitutions as
+# column sweeps over the batch axis.
+blu = timeit("factor_batch (factor + regroup)", st.factor_batch, blocks)
+z_b = timeit("solve_batch", lambda lu, r: st.solve_batch(lu, *jax.vmap(lambda rr: colloc.residual_vector(rr, 0))(r)),
+             blu, res)
+print(f"   solve_batch - solve: max abs {float(jnp.max(jnp.abs(z_b - z))):.2e}, "
+      f"max |z| {float(jnp.max(jnp.abs(z))):.2e}")
 for kw in [dict(max_mesh_refinements=0), dict(max_mesh_refinements=0, adapt_initial_mesh=True),
            dict(adapt_initial_mesh=True), dict(adapt_initial_mesh=True, exact_midpoint_jacobian=False)]:
     s = CollocationSolver(tol=1e-3, **kw)

@@ -170,6 +170,25 @@ def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):
     np.testing.assert_allclose(np.asarray(again.solution.p), np.asarray(alone.solution.p), atol=1e-10)
 
 
+def test_a_warm_march_stops_at_its_trial_budget_over_all_starts(library):
+    model = Quadrotor()
+    bvp = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
+    x0 = sample_initial_states(jax.random.key(97), 2)
+    tau = jnp.linspace(0.0, 1.0, 41)
+    index = library.nearest(model, x0, 1)[:, 0]
+    x_start, y, tf = library.warm_starts(model, bvp.pmp, x0, index, tau)
+    solver = landing_jax.bvp.CollocationSolver(tol=1e-2, max_iterations=8, max_jacobians=3,
+                                               max_mesh_refinements=0, compaction=())
+    # A first step of 1/2 needs at least two trials to reach s = 1.
+    march = lambda budget: landing_jax.continuation.warm_march(
+        solver, bvp, x_start[:, None], jnp.tile(tau, (2, 1)), y[:, None], tf[:, None], x0,
+        WarmMarch(first_step=0.5, max_trials=8), trial_budget=budget)
+    free, capped = march(None), march(jnp.array([1, 100]))
+    assert np.asarray(free.reached).all() and (np.asarray(free.steps) >= 2).all()
+    np.testing.assert_array_equal(np.asarray(capped.reached), [False, True])
+    np.testing.assert_array_equal(np.asarray(capped.steps), [1, np.asarray(free.steps)[1]])
+
+
 def test_a_saved_library_loads_back_equal(library, tmp_path):
     path = save_library(tmp_path / "lib.npz", library)
     again = load_library(path)

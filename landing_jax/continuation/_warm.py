@@ -61,6 +61,7 @@ class WarmMarch(eqx.Module):
 
 
 class _WarmState(eqx.Module):
+    budget: Int[Array, " B"]  # trials over all starts
     starts_x: Float[Array, "B R n"]
     starts_y: Float[Array, "B R N m"]
     starts_tf: Float[Array, "B R"]
@@ -92,6 +93,7 @@ def warm_march(
     x_target: Float[Array, "B n"],
     control: WarmMarch = WarmMarch(),
     active: Bool[Array, " B"] | None = None,
+    trial_budget: Int[Array, " B"] | None = None,
 ) -> MarchResult:
     """March the free-time problem from the extremals (tau, y, tf) at x_start to x_target.
 
@@ -106,6 +108,9 @@ def warm_march(
     - `x_target`: (B, n) the states to reach.
     - `control`: step-size control.
     - `active`: (B,) rows to march (default all).
+    - `trial_budget`: (B,) trials per row over all its starts, after which it gives up (default
+      no limit but `control.max_trials` per start). An array, so that one compiled march
+      serves different budgets.
 
     **Returns:**
     A `MarchResult` whose solution is at x_target where `reached`; `steps` counts trials
@@ -117,12 +122,14 @@ def warm_march(
     dtype = x_start.dtype
     starts_tf = tf.astype(dtype)
     active = jnp.ones(batch, bool) if active is None else active
+    budget = jnp.full(batch, n_starts * control.max_trials, jnp.int32) if trial_budget is None else trial_budget
     # The first start as the carry (its placeholder factorisation is never used: `has_lu` is
     # False until the polishing solve).
     start = initial_carry(solver, bvp, tau, y[:, 0], starts_tf[:, :1],
                           LandingArgs(x_start[:, 0], starts_tf[:, 0]))
     zeros = jnp.zeros(batch, jnp.int32)
     state = _WarmState(
+        budget=budget,
         starts_x=x_start,
         starts_y=y,
         starts_tf=starts_tf,
@@ -178,14 +185,17 @@ def warm_march(
         reached = c.reached | (step_ok & (s_try >= 1.0))
         gave_up = run_step & ~ok & ((step < control.min_step) | (trials >= control.max_trials))
         gave_up = gave_up | (step_ok & ~reached & (trials >= control.max_trials))
-        # A row that gave up starts again from its next start, if it has one.
-        again = gave_up & (c.attempt + 1 < n_starts)
+        out_of_budget = run_step & ~reached & (c.trials + run_step >= c.budget)
+        # A row that gave up starts again from its next start, if it has one and trials left.
+        again = gave_up & (c.attempt + 1 < n_starts) & ~out_of_budget
+        gave_up = gave_up | out_of_budget
         attempt = jnp.minimum(c.attempt + again, n_starts - 1)
         take = lambda a: jnp.take_along_axis(a, attempt.reshape((-1,) + (1,) * (a.ndim - 1)), axis=1)[:, 0]
         restart = eqx.tree_at(lambda s: (s.y, s.p), prev, (take(c.starts_y), take(c.starts_tf)[:, None]))
         gave_up = gave_up & ~again
         new_sol = _where(ok, sol, prev)
         return _WarmState(
+            budget=c.budget,
             starts_x=c.starts_x,
             starts_y=c.starts_y,
             starts_tf=c.starts_tf,

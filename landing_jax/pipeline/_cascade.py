@@ -35,8 +35,8 @@ def run_full(pipeline: LandingPipeline, x0):
 
 
 @eqx.filter_jit
-def _run_warm(pipeline: LandingPipeline, x0, turn):
-    return pipeline.warm_call(x0, turn)
+def _run_warm(pipeline: LandingPipeline, x0, turn, budget):
+    return pipeline.warm_call(x0, turn, budget)
 
 
 @eqx.filter_jit
@@ -47,12 +47,16 @@ def _run_on_mesh(fn, args, mesh: Mesh):
                          check_vma=False)(*args)
 
 
-def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=None):
-    """Run `warm_call` (with `turn`, zeros by default: one program for both fast-path solves)
-    or `__call__` on x0, split over `mesh` where given."""
+def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=None, budget=None):
+    """Run `warm_call` (with `turn`, zeros by default, and the trial budget `budget`, all of
+    them by default: arrays, so that one program serves both fast-path solves) or `__call__`
+    on x0, split over `mesh` where given."""
     if warm:
-        turn = jnp.zeros(x0.shape[0], jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
-        fn, args = pipeline.warm_call, (x0, turn)
+        batch = x0.shape[0]
+        turn = jnp.zeros(batch, jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
+        every = pipeline.warm_attempts * pipeline.warm_control.max_trials
+        budget = jnp.full(batch, every, jnp.int32) if budget is None else jnp.asarray(budget, jnp.int32)
+        fn, args = pipeline.warm_call, (x0, turn, budget)
     else:
         fn, args = pipeline, (x0,)
     if mesh is None or x0.shape[0] % mesh.shape["batch"]:
@@ -96,7 +100,8 @@ def solve_fast(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> Landi
     """Return the fast path's `LandingSolution` of the batch x0 (B, 12): `warm_call` on every
     row, then (unless `warm_other_way` is None) on the rows `other_way_rows` picks, gathered
     into one batch of B rows (padded with NaN rows, which fail alone as bad input and cost
-    little), from the landings that turn the other way; per row the cheaper verified one."""
+    little), from the landings that turn the other way, with `warm_other_way_trials` trials;
+    per row the cheaper verified one."""
     first = _stage(pipeline, x0, True, mesh)
     if pipeline.warm_other_way is None:
         return first
@@ -105,7 +110,8 @@ def solve_fast(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> Landi
         return first
     pad = x0.shape[0] - rows.size
     sub = jnp.concatenate([jnp.asarray(x0)[rows], jnp.full((pad, x0.shape[1]), jnp.nan, x0.dtype)])
-    second = _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)]))
+    second = _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)]),
+                    np.full(x0.shape[0], pipeline.warm_other_way_trials, np.int32))
     return keep_cheaper(first, rows, second, pipeline.warm_neighbours)
 
 

@@ -82,7 +82,9 @@ class LandingPipeline(eqx.Module):
       the adaptive march retries a failed step with a smaller one).
     - `bc_tol`: tolerance on the boundary, transversality and H(t_f) = 0 residuals.
     - `refine_fraction`: size of the sub-batch re-solved on a twice finer mesh when the error
-      estimate of the final solve is above tol (as a fraction of the candidate batch).
+      estimate of the final solve is above tol (as a fraction of the candidate batch; 0: no
+      such solve, and those paths fail with TOLERANCE_NOT_MET). `warm_refine_fraction`: the
+      same for the fast path.
     - `n_times`: samples per path of the returned trajectories, uniform in [0, t_f].
     - `library`: solved landings for the fast path (`warm_call`); None for none.
       `landing_jax.solve` runs `warm_call` first and `__call__` (the homotopies from the
@@ -101,7 +103,9 @@ class LandingPipeline(eqx.Module):
       solution turns by more than this (and the rows it failed), and keeps the cheaper
       verified solution: extremals that turn opposite ways compete where the turn is large,
       and hardly where it is small, so the second solve goes only where it can pay. None: no
-      second solve.
+      second solve. `warm_other_way_trials`: the warm-march trials (over all starts) of a
+      second solve: a march to the other way's extremal that pays is a short one, and the
+      long ones set the pace of the batch.
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
@@ -131,6 +135,8 @@ class LandingPipeline(eqx.Module):
     warm_mesh_refinements: int = eqx.field(static=True, default=1)
     warm_by_turn: bool = eqx.field(static=True, default=False)
     warm_other_way: float | None = eqx.field(static=True, default=1.0)
+    warm_other_way_trials: int = eqx.field(static=True, default=16)
+    warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
 
     def __check_init__(self):
@@ -228,7 +234,8 @@ class LandingPipeline(eqx.Module):
                             cand_turn, cand_x0_d, cand_valid, march.iterations, march.steps,
                             fast_path=False)
 
-    def warm_call(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"] | None = None) -> LandingSolution:
+    def warm_call(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"] | None = None,
+                  trial_budget: Int[Array, " B"] | None = None) -> LandingSolution:
         """Solve from each row of x0 by warm starts from the pipeline's `library` alone.
 
         Each x0 gets `warm_neighbours` candidates: its nearest library landings, turned about
@@ -238,7 +245,8 @@ class LandingPipeline(eqx.Module):
         (`landing_jax.solve` re-solves them with `__call__`). `candidate` is the candidate c of
         the kept solution (its first start is the (c + 1)-th nearest landing). `turn` (B,), of
         -1, 0 and +1, restricts rows to the landings that turn that way in yaw
-        (`LandingLibrary.nearest`); 0 leaves a row as the pipeline's fields say."""
+        (`LandingLibrary.nearest`); 0 leaves a row as the pipeline's fields say.
+        `trial_budget` (B,) caps each candidate's warm-march trials over all its starts."""
         if self.library is None:
             raise ValueError("warm_call needs a pipeline with a library")
         batch = x0.shape[0]
@@ -260,7 +268,8 @@ class LandingPipeline(eqx.Module):
                                          max_mesh_refinements=0, estimate_error=False)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
-                           cand_x0, self.warm_control, active=cand_valid)
+                           cand_x0, self.warm_control, active=cand_valid,
+                           trial_budget=None if trial_budget is None else jnp.tile(trial_budget, k))
         guess = march.solution
         # Onto the final mesh: the march's coarse mesh is for warm starts only.
         fine_tau = jnp.linspace(0.0, 1.0, self.n_nodes, dtype=dtype)
@@ -272,14 +281,16 @@ class LandingPipeline(eqx.Module):
         zero_turn = jnp.zeros(k * batch, dtype)
         final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol,
                                          max_mesh_refinements=self.warm_mesh_refinements,
-                                         adapt_initial_mesh=True)
+                                         adapt_initial_mesh=True, min_compacted_batch=32)
         return self._finish(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
                             jnp.tile(safe_x0_d, (k, 1)), cand_valid, march.iterations,
-                            march.steps, fast_path=True, final_solver=final_solver)
+                            march.steps, fast_path=True, final_solver=final_solver,
+                            refine_fraction=self.warm_refine_fraction)
 
     def _finish(self, x0, in_status, guess, reached, march_x0, cand_tf, cand_turn, cand_x0_d,
                 cand_valid, march_iterations, march_steps, fast_path: bool,
-                final_solver: CollocationSolver | None = None) -> LandingSolution:
+                final_solver: CollocationSolver | None = None,
+                refine_fraction: float | None = None) -> LandingSolution:
         """The free-time solve from each candidate's guess, refinement, strict checks, and the
         cheapest verified candidate per x0 (candidate-major rows of C * B)."""
         batch = x0.shape[0]
@@ -290,36 +301,40 @@ class LandingPipeline(eqx.Module):
         free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
         if final_solver is None:
             final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
+        if refine_fraction is None:
+            refine_fraction = self.refine_fraction
         guess_p = cand_tf[:, None] if guess.p.shape[1] == 0 else guess.p
         sol = final_solver.solve(free, guess.tau, guess.y, guess_p,
                                  LandingArgs(march_x0, cand_tf), active=reached)
         sol = require_positive_final_time(sol)
         status = jnp.where(reached, sol.status, Status.CONTINUATION_FAILED)
 
-        # Paths whose only fault is the error estimate get a second solve on a mesh of 2N - 1
-        # nodes (each interval halved), in a compacted sub-batch: static shapes, small cost.
-        needs = status == Status.TOLERANCE_NOT_MET
-        sub_batch = max(1, int(round(self.refine_fraction * needs.shape[0])))
-        idx = jnp.argsort(~needs, stable=True)[:sub_batch]
-        fine_tau = jax.vmap(_halve_intervals)(sol.tau[idx])
-        fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(
-            sol.tau[idx], sol.y[idx], sol.f[idx], fine_tau
-        )
-        sub_args = LandingArgs(march_x0[idx], cand_tf[idx])
-        fine = final_solver.solve(free, fine_tau, fine_y, sol.p[idx], sub_args, active=needs[idx])
-        fine = require_positive_final_time(fine)
-        better = needs[idx] & fine.success
+        tau, y, f, p, error, iterations = sol.tau, sol.y, sol.f, sol.p, sol.error, sol.iterations
+        sub_batch = int(round(refine_fraction * status.shape[0]))
+        if refine_fraction > 0:
+            # Paths whose only fault is the error estimate get a second solve on a mesh of
+            # 2N - 1 nodes (each interval halved), in a compacted sub-batch: static shapes.
+            needs = status == Status.TOLERANCE_NOT_MET
+            idx = jnp.argsort(~needs, stable=True)[: max(1, sub_batch)]
+            fine_tau = jax.vmap(_halve_intervals)(sol.tau[idx])
+            fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(
+                sol.tau[idx], sol.y[idx], sol.f[idx], fine_tau
+            )
+            sub_args = LandingArgs(march_x0[idx], cand_tf[idx])
+            fine = final_solver.solve(free, fine_tau, fine_y, sol.p[idx], sub_args, active=needs[idx])
+            fine = require_positive_final_time(fine)
+            better = needs[idx] & fine.success
 
-        # Every candidate on one (2N - 1)-node mesh: a coarse solution is padded at tau = 0 with
-        # zero-length intervals (on which it is still an exact collocation solution), so that
-        # the derivatives and the summaries below run once, over one batch.
-        tau, y, f = jax.vmap(_pad_start, in_axes=(0, 0, 0, None))(sol.tau, sol.y, sol.f, fine_tau.shape[1])
-        rows = lambda coarse, refined: coarse.at[idx].set(where_batch(better, refined, coarse[idx]))
-        tau, y, f = rows(tau, fine.tau), rows(y, fine.y), rows(f, fine.f)
-        p = rows(sol.p, fine.p)
-        status = rows(status, fine.status)
-        error = rows(sol.error, fine.error)
-        iterations = sol.iterations.at[idx].add(jnp.where(better, fine.iterations, 0))
+            # Every candidate on one (2N - 1)-node mesh: a coarse solution is padded at tau = 0
+            # with zero-length intervals (on which it is still an exact collocation solution),
+            # so that the derivatives and the summaries below run once, over one batch.
+            tau, y, f = jax.vmap(_pad_start, in_axes=(0, 0, 0, None))(tau, y, f, fine_tau.shape[1])
+            rows = lambda coarse, refined: coarse.at[idx].set(where_batch(better, refined, coarse[idx]))
+            tau, y, f = rows(tau, fine.tau), rows(y, fine.y), rows(f, fine.f)
+            p = rows(p, fine.p)
+            status = rows(status, fine.status)
+            error = rows(error, fine.error)
+            iterations = iterations.at[idx].add(jnp.where(better, fine.iterations, 0))
 
         # Back to the problem from x0: the turned-back path solves it exactly (f is recomputed).
         x_back, lam_back = model.rotated_about_vertical(y[..., :12], y[..., 12:], -cand_turn[:, None])
