@@ -265,7 +265,7 @@ class LandingPipeline(eqx.Module):
         )(index)
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
-                                         max_mesh_refinements=0, estimate_error=False)
+                                         max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
                            cand_x0, self.warm_control, active=cand_valid,
