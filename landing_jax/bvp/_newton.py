@@ -277,16 +277,8 @@ class CollocationSolver(eqx.Module):
         0 iterations), so that dead paths of a continuation cost nothing.
         Returns a `BVPSolution` with a status per path.
         """
-        batch, n_nodes, n = y.shape
-        if n != bvp.n_state or p.shape != (batch, bvp.n_params) or tau.shape != (batch, n_nodes):
-            raise ValueError(
-                f"shape mismatch: tau {tau.shape}, y {y.shape}, p {p.shape} for a BVP with "
-                f"n_state={bvp.n_state}, n_params={bvp.n_params}"
-            )
-        if n_nodes < 3:
-            raise ValueError("the mesh needs at least 3 nodes")
-        if self.max_mesh_refinements > 0 and not self.estimate_error:
-            raise ValueError("mesh refinement needs the error estimate (estimate_error=True)")
+        batch = y.shape[0]
+        self._check(bvp, tau, y, p)
         if self.adapt_initial_mesh:
             if lu is not None:
                 raise ValueError("adapt_initial_mesh moves the mesh, so a given `lu` would not match it")
@@ -301,34 +293,12 @@ class CollocationSolver(eqx.Module):
             refresh = jnp.zeros(batch, bool) if lu_valid is None else ~lu_valid
         active = jnp.ones(batch, bool) if active is None else active
 
-        def assess(tau, state, args):
-            newton_res, bc_res, converged, finite = self._converged(bvp, tau, state.res)
-            finite = finite & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
-            if self.estimate_error:
-                errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
-                    bvp, tau, state.y, state.p, args, state.res.f, state.res.f_mid, state.res.interior
-                )
-                error = jnp.max(errors, axis=-1)
-                finite = finite & jnp.isfinite(error)
-                too_coarse = error > self.tol
-            else:
-                errors = jnp.full(tau.shape[:1] + (tau.shape[1] - 1,), jnp.nan, tau.dtype)
-                error = errors[:, 0]
-                too_coarse = jnp.zeros_like(finite)
-            status = jnp.where(converged & ~finite, Status.NONFINITE, state.status)
-            status = jnp.where(converged & finite & too_coarse, Status.TOLERANCE_NOT_MET, status)
-            status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
-            return status, errors, error, newton_res, bc_res
-
-        # Round 0 solves every path on its given mesh. Each later round takes up to
-        # `refine_batch` of the paths whose error is above tol, gathers them into a small
-        # sub-batch, moves their nodes to equidistribute the error estimate and solves again:
-        # under vmap a round costs the same for every path in it, so re-solving the whole batch
-        # for a few failures would double the cost of a solve.
+        # Round 0 solves every path on its given mesh; later rounds (`_refine_round`) re-solve
+        # the paths whose error is above tol on meshes that equidistribute it.
         state = self._newton(bvp, tau, y, p, args, active, lu, refresh)
-        status, errors, error, newton_res, bc_res = assess(tau, state, args)
+        status, errors, error, newton_res, bc_res = self._assess(bvp, tau, state, args)
         status = jnp.where(active, status, Status.MAX_ITERATIONS)
-        carry = _RefineState(
+        c = _RefineState(
             tau=tau,
             state=state,
             status=status,
@@ -340,55 +310,14 @@ class CollocationSolver(eqx.Module):
             jacobians=state.jacobians,
             rounds=jnp.ones(batch, jnp.int32),
         )
-        sub_batch = min(batch, max(1, int(round(self.refine_fraction * batch))))
-
-        def pending(c):
-            return (c.status == Status.TOLERANCE_NOT_MET) & (c.rounds <= self.max_mesh_refinements)
-
-        def refine_round(c):
-            mask = pending(c)
-            # The first `sub_batch` pending paths (stable order), padded with inactive ones.
-            idx = jnp.argsort(~mask, stable=True)[:sub_batch]
-            active = mask[idx]
-            sub = jax.tree_util.tree_map(lambda a: a[idx], c)
-            sub_args = jax.tree_util.tree_map(lambda a: a[idx], args)
-            old = sub.state
-            new_tau = jax.vmap(mesh.equidistribute)(sub.tau, sub.errors)
-            new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
-                sub.tau, old.y, old.res.f, new_tau
-            )
-            tau_s = _where(active, new_tau, sub.tau)
-            y_s = _where(active, new_y, old.y)
-            new_state = self._newton(bvp, tau_s, y_s, old.p, sub_args, active, old.lu, active)
-            status, errors, error, newton_res, bc_res = assess(tau_s, new_state, sub_args)
-            update = _RefineState(
-                tau=tau_s,
-                state=new_state,
-                status=status,
-                errors=errors,
-                error=error,
-                newton_res=newton_res,
-                bc_res=bc_res,
-                iterations=sub.iterations + new_state.iterations,
-                jacobians=sub.jacobians + new_state.jacobians,
-                rounds=sub.rounds + 1,
-            )
-            update = _where(active, update, sub)
-
-            def scatter(full, part):
-                return full.at[idx].set(part)
-
-            return jax.tree_util.tree_map(scatter, c, update)
-
         if self.max_mesh_refinements > 0:  # else no refinement body is traced (compile time)
-            carry = lax.while_loop(lambda c: jnp.any(pending(c)), refine_round, carry)
-        c = carry
-        state = c.state
+            c = lax.while_loop(lambda c: jnp.any(self._pending(c)),
+                               lambda c: self._refine_round(bvp, args, c), c)
         return BVPSolution(
             tau=c.tau,
-            y=state.y,
-            p=state.p,
-            f=state.res.f,
+            y=c.state.y,
+            p=c.state.p,
+            f=c.state.res.f,
             status=c.status,
             iterations=c.iterations,
             jacobians=c.jacobians,
@@ -397,5 +326,81 @@ class CollocationSolver(eqx.Module):
             rms_residuals=c.errors,
             bc_residual=c.bc_res,
             newton_residual=c.newton_res,
-            lu=state.lu,
+            lu=c.state.lu,
         )
+
+    def _check(self, bvp, tau, y, p):
+        """Raise ValueError for inconsistent shapes or options."""
+        batch, n_nodes, n = y.shape
+        if n != bvp.n_state or p.shape != (batch, bvp.n_params) or tau.shape != (batch, n_nodes):
+            raise ValueError(
+                f"shape mismatch: tau {tau.shape}, y {y.shape}, p {p.shape} for a BVP with "
+                f"n_state={bvp.n_state}, n_params={bvp.n_params}"
+            )
+        if n_nodes < 3:
+            raise ValueError("the mesh needs at least 3 nodes")
+        if self.max_mesh_refinements > 0 and not self.estimate_error:
+            raise ValueError("mesh refinement needs the error estimate (estimate_error=True)")
+
+    def _assess(self, bvp, tau, state, args):
+        """Return (status, errors per interval, error, newton_res, bc_res) of a Newton result:
+        the strict per-path status (NONFINITE, TOLERANCE_NOT_MET, MAX_ITERATIONS or Newton's)."""
+        newton_res, bc_res, converged, finite = self._converged(bvp, tau, state.res)
+        finite = finite & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
+        if self.estimate_error:
+            errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+                bvp, tau, state.y, state.p, args, state.res.f, state.res.f_mid, state.res.interior
+            )
+            error = jnp.max(errors, axis=-1)
+            finite = finite & jnp.isfinite(error)
+            too_coarse = error > self.tol
+        else:
+            errors = jnp.full(tau.shape[:1] + (tau.shape[1] - 1,), jnp.nan, tau.dtype)
+            error = errors[:, 0]
+            too_coarse = jnp.zeros_like(finite)
+        status = jnp.where(converged & ~finite, Status.NONFINITE, state.status)
+        status = jnp.where(converged & finite & too_coarse, Status.TOLERANCE_NOT_MET, status)
+        status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
+        return status, errors, error, newton_res, bc_res
+
+    def _pending(self, c: _RefineState):
+        """The paths that a further refinement round re-solves."""
+        return (c.status == Status.TOLERANCE_NOT_MET) & (c.rounds <= self.max_mesh_refinements)
+
+    def _refine_round(self, bvp, args, c: _RefineState) -> _RefineState:
+        """One mesh refinement round: up to `refine_fraction` of the batch of the pending paths,
+        gathered into a sub-batch, re-solved on meshes that equidistribute their error estimate.
+
+        Under vmap a round costs the same for every path in it, so re-solving the whole batch
+        for a few failures would double the cost of a solve."""
+        batch = c.status.shape[0]
+        sub_batch = min(batch, max(1, int(round(self.refine_fraction * batch))))
+        mask = self._pending(c)
+        # The first `sub_batch` pending paths (stable order), padded with inactive ones.
+        idx = jnp.argsort(~mask, stable=True)[:sub_batch]
+        active = mask[idx]
+        sub = jax.tree_util.tree_map(lambda a: a[idx], c)
+        sub_args = jax.tree_util.tree_map(lambda a: a[idx], args)
+        old = sub.state
+        new_tau = jax.vmap(mesh.equidistribute)(sub.tau, sub.errors)
+        new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
+            sub.tau, old.y, old.res.f, new_tau
+        )
+        tau_s = _where(active, new_tau, sub.tau)
+        y_s = _where(active, new_y, old.y)
+        new_state = self._newton(bvp, tau_s, y_s, old.p, sub_args, active, old.lu, active)
+        status, errors, error, newton_res, bc_res = self._assess(bvp, tau_s, new_state, sub_args)
+        update = _RefineState(
+            tau=tau_s,
+            state=new_state,
+            status=status,
+            errors=errors,
+            error=error,
+            newton_res=newton_res,
+            bc_res=bc_res,
+            iterations=sub.iterations + new_state.iterations,
+            jacobians=sub.jacobians + new_state.jacobians,
+            rounds=sub.rounds + 1,
+        )
+        update = _where(active, update, sub)
+        return jax.tree_util.tree_map(lambda full, part: full.at[idx].set(part), c, update)

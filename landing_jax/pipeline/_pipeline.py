@@ -263,6 +263,8 @@ class LandingPipeline(eqx.Module):
         x_start, y, tf = jax.vmap(
             lambda i: this.library.warm_starts(this.model, free.pmp, cand_x0, i, tau), in_axes=1, out_axes=1
         )(index)
+        # Each compacted copy of a Newton loop is one more loop body to compile; on sub-batches
+        # of fewer than 32 rows it saves less run time than it costs (docs/results.md).
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
                                          max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32)

@@ -21,10 +21,9 @@ from . import _solve
 from ._pipeline import LandingPipeline, _resolve_pipeline
 from ._solution import LandingSolution
 
-#: Rows per compiled chunk. The pipeline's program needs 6.4 MB per candidate homotopy and row
-#: (25.6 MB per row with four candidates, 81 nodes; experiments/memory_scaling.py), so with the
-#: six shipped candidates 2.5 GB at 64 rows, which with the process itself (about 1.4 GB, and
-#: 2 GB more while compiling; README.md) keeps a batch of any size within 8 GB.
+#: Rows per compiled chunk: the full pipeline's memory grows linearly with the rows of a batch
+#: (candidates times rows), and this size keeps it, with the process and its compilation,
+#: within 8 GB (docs/results.md, "Memory"; experiments/memory_scaling.py).
 DEFAULT_BATCH_SIZE = 64
 
 #: LandingSolution fields that hold NaN on a failed row.
