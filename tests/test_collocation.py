@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from helpers import DampedPendulum
 
-from landing_jax.bvp import JacobianBlocks, factor, hermite_evaluate, jacobian, residual, solve
+from landing_jax.bvp import JacobianBlocks, hermite_evaluate, jacobian, residual
+from landing_jax.bvp import staircase_factor as factor
+from landing_jax.bvp import staircase_solve as solve
 from landing_jax.models import LQLanding
 from landing_jax.ocp import LandingArgs, PontryaginBVP
 

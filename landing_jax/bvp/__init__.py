@@ -6,7 +6,9 @@ from ._mesh import equidistribute, hermite_evaluate, rms_residuals
 from ._newton import CollocationSolver
 from ._problem import AbstractTwoPointBVP
 from ._solution import BVPSolution
-from ._staircase import StaircaseLU, factor, solve
+from ._staircase import StaircaseLU
+from ._staircase import factor as staircase_factor
+from ._staircase import solve as staircase_solve
 
 __all__ = [
     "AbstractTwoPointBVP",
@@ -16,11 +18,11 @@ __all__ = [
     "Residual",
     "StaircaseLU",
     "equidistribute",
-    "factor",
     "hermite_evaluate",
     "implicit_solution",
     "jacobian",
     "residual",
     "rms_residuals",
-    "solve",
+    "staircase_factor",
+    "staircase_solve",
 ]
