@@ -37,7 +37,7 @@ from landing_jax import status_messages  # noqa: E402
 from landing_jax.continuation import WarmMarch  # noqa: E402
 from landing_jax.models import sample_initial_states  # noqa: E402
 from landing_jax.pipeline import default_pipeline  # noqa: E402
-from landing_jax.pipeline._cascade import _stage, keep_cheaper, other_way_rows  # noqa: E402
+from landing_jax.pipeline._cascade import _stage, keep_cheaper, second_solve  # noqa: E402
 from landing_jax.pipeline._sharding import batch_mesh  # noqa: E402
 
 
@@ -86,14 +86,11 @@ def main(argv=None):
         seconds["first"] = time.perf_counter() - t0
         if pipeline.warm_other_way is None:
             return first, first, np.zeros(0, int), None
-        rows, turn = other_way_rows(pipeline, x0, first)
-        pad = x0.shape[0] - rows.size
-        sub = np.concatenate([x0[rows], np.full((pad, 12), np.nan)])
         t0 = time.perf_counter()
-        second = jax.block_until_ready(
-            _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)]),
-                   np.full(x0.shape[0], pipeline.warm_other_way_trials, np.int32)))
+        rows, second = jax.block_until_ready(second_solve(pipeline, x0, first, mesh))
         seconds["second"] = time.perf_counter() - t0
+        if second is None:
+            return first, first, rows, None
         return keep_cheaper(first, rows, second, pipeline.warm_neighbours), first, rows, second
 
     t0 = time.perf_counter()

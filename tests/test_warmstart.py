@@ -145,10 +145,9 @@ def test_the_cheaper_verified_of_the_two_fast_path_solves_is_kept():
     np.testing.assert_allclose(np.asarray(kept.x[:, -1, 8] - kept.x[:, 0, 8]), [3.0, -3.0, 3.0, -3.0])
 
 
-def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):
-    # Row b marches from a NaN start first (it cannot converge, so it gives up after its
-    # trials) and then from a real neighbour: it must end where a march from that neighbour
-    # alone ends.
+def _two_warm_starts(library):
+    """(bvp, x0, tau, x_start, y, tf, solver): two states of S0, each with its nearest library
+    landing as a warm start on 41 nodes, and a loose march solver."""
     model = Quadrotor()
     bvp = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
     x0 = sample_initial_states(jax.random.key(97), 2)
@@ -157,6 +156,14 @@ def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):
     x_start, y, tf = library.warm_starts(model, bvp.pmp, x0, index, tau)
     solver = landing_jax.bvp.CollocationSolver(tol=1e-2, max_iterations=8, max_jacobians=3,
                                                max_mesh_refinements=0, compaction=())
+    return bvp, x0, tau, x_start, y, tf, solver
+
+
+def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):
+    # Row b marches from a NaN start first (it cannot converge, so it gives up after its
+    # trials) and then from a real neighbour: it must end where a march from that neighbour
+    # alone ends.
+    bvp, x0, tau, x_start, y, tf, solver = _two_warm_starts(library)
     control = WarmMarch(first_step=0.5, max_trials=4)
     taus = jnp.tile(tau, (2, 1))
     alone = landing_jax.continuation.warm_march(solver, bvp, x_start[:, None], taus, y[:, None],
@@ -171,14 +178,7 @@ def test_a_warm_march_that_gives_up_starts_again_from_the_next_start(library):
 
 
 def test_a_warm_march_stops_at_its_trial_budget_over_all_starts(library):
-    model = Quadrotor()
-    bvp = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
-    x0 = sample_initial_states(jax.random.key(97), 2)
-    tau = jnp.linspace(0.0, 1.0, 41)
-    index = library.nearest(model, x0, 1)[:, 0]
-    x_start, y, tf = library.warm_starts(model, bvp.pmp, x0, index, tau)
-    solver = landing_jax.bvp.CollocationSolver(tol=1e-2, max_iterations=8, max_jacobians=3,
-                                               max_mesh_refinements=0, compaction=())
+    bvp, x0, tau, x_start, y, tf, solver = _two_warm_starts(library)
     # A first step of 1/2 needs at least two trials to reach s = 1.
     march = lambda budget: landing_jax.continuation.warm_march(
         solver, bvp, x_start[:, None], jnp.tile(tau, (2, 1)), y[:, None], tf[:, None], x0,

@@ -296,20 +296,8 @@ class CollocationSolver(eqx.Module):
         # Round 0 solves every path on its given mesh; later rounds (`_refine_round`) re-solve
         # the paths whose error is above tol on meshes that equidistribute it.
         state = self._newton(bvp, tau, y, p, args, active, lu, refresh)
-        status, errors, error, newton_res, bc_res = self._assess(bvp, tau, state, args)
-        status = jnp.where(active, status, Status.MAX_ITERATIONS)
-        c = _RefineState(
-            tau=tau,
-            state=state,
-            status=status,
-            errors=errors,
-            error=error,
-            newton_res=newton_res,
-            bc_res=bc_res,
-            iterations=state.iterations,
-            jacobians=state.jacobians,
-            rounds=jnp.ones(batch, jnp.int32),
-        )
+        c = self._assess(bvp, tau, state, args, state.iterations, state.jacobians, jnp.ones(batch, jnp.int32))
+        c = eqx.tree_at(lambda c: c.status, c, jnp.where(active, c.status, Status.MAX_ITERATIONS))
         if self.max_mesh_refinements > 0:  # else no refinement body is traced (compile time)
             c = lax.while_loop(lambda c: jnp.any(self._pending(c)),
                                lambda c: self._refine_round(bvp, args, c), c)
@@ -342,9 +330,10 @@ class CollocationSolver(eqx.Module):
         if self.max_mesh_refinements > 0 and not self.estimate_error:
             raise ValueError("mesh refinement needs the error estimate (estimate_error=True)")
 
-    def _assess(self, bvp, tau, state, args):
-        """Return (status, errors per interval, error, newton_res, bc_res) of a Newton result:
-        the strict per-path status (NONFINITE, TOLERANCE_NOT_MET, MAX_ITERATIONS or Newton's)."""
+    def _assess(self, bvp, tau, state, args, iterations, jacobians, rounds) -> _RefineState:
+        """Return the Newton result `state` on mesh `tau` with its strict per-path status
+        (NONFINITE, TOLERANCE_NOT_MET, MAX_ITERATIONS or Newton's), error estimate and residuals,
+        and the given counts."""
         newton_res, bc_res, converged, finite = self._converged(bvp, tau, state.res)
         finite = finite & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
         if self.estimate_error:
@@ -361,7 +350,9 @@ class CollocationSolver(eqx.Module):
         status = jnp.where(converged & ~finite, Status.NONFINITE, state.status)
         status = jnp.where(converged & finite & too_coarse, Status.TOLERANCE_NOT_MET, status)
         status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
-        return status, errors, error, newton_res, bc_res
+        return _RefineState(tau=tau, state=state, status=status, errors=errors, error=error,
+                            newton_res=newton_res, bc_res=bc_res, iterations=iterations,
+                            jacobians=jacobians, rounds=rounds)
 
     def _pending(self, c: _RefineState):
         """The paths that a further refinement round re-solves."""
@@ -389,18 +380,7 @@ class CollocationSolver(eqx.Module):
         tau_s = _where(active, new_tau, sub.tau)
         y_s = _where(active, new_y, old.y)
         new_state = self._newton(bvp, tau_s, y_s, old.p, sub_args, active, old.lu, active)
-        status, errors, error, newton_res, bc_res = self._assess(bvp, tau_s, new_state, sub_args)
-        update = _RefineState(
-            tau=tau_s,
-            state=new_state,
-            status=status,
-            errors=errors,
-            error=error,
-            newton_res=newton_res,
-            bc_res=bc_res,
-            iterations=sub.iterations + new_state.iterations,
-            jacobians=sub.jacobians + new_state.jacobians,
-            rounds=sub.rounds + 1,
-        )
+        update = self._assess(bvp, tau_s, new_state, sub_args, sub.iterations + new_state.iterations,
+                              sub.jacobians + new_state.jacobians, sub.rounds + 1)
         update = _where(active, update, sub)
         return jax.tree_util.tree_map(lambda full, part: full.at[idx].set(part), c, update)

@@ -72,15 +72,15 @@ def other_way_rows(pipeline: LandingPipeline, x0, first: LandingSolution):
     for a reason other than bad input (the other way round from their nearest landing)."""
     status = np.asarray(first.status)
     bad_input = (status == Status.INVALID_INPUT) | (status == Status.SINGULAR_ATTITUDE)
-    x = np.asarray(first.x)
-    turn = x[:, -1, 8] - x[:, 0, 8]
     success = np.asarray(first.success)
+    x = np.asarray(first.x)
+    turn = np.where(success, x[:, -1, 8] - x[:, 0, 8], 0.0)  # failed rows hold NaN paths
     library = pipeline.library
     nearest = np.asarray(library.nearest(pipeline.model, jnp.asarray(np.nan_to_num(x0)), 1))[:, 0]
     nearest_turn = np.asarray(library.yaw_turn)[nearest]
-    far = success & (np.abs(np.where(success, turn, 0.0)) > pipeline.warm_other_way)
+    far = success & (np.abs(turn) > pipeline.warm_other_way)
     failed = ~success & ~bad_input
-    direction = np.where(success, -np.sign(np.where(success, turn, 0.0)), np.where(nearest_turn >= 0, -1, 1))
+    direction = np.where(success, -np.sign(turn), np.where(nearest_turn >= 0, -1, 1))
     rows = np.flatnonzero(far | failed)
     return rows, direction[rows].astype(np.int32)
 
@@ -96,23 +96,30 @@ def keep_cheaper(first: LandingSolution, rows, second: LandingSolution, offset: 
     return jax.tree.map(lambda a, b: jnp.asarray(a).at[take].set(jnp.asarray(b)[source]), first, second)
 
 
-def solve_fast(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> LandingSolution:
-    """Return the fast path's `LandingSolution` of the batch x0 (B, 12): `warm_call` on every
-    row, then (unless `warm_other_way` is None) on the rows `other_way_rows` picks, gathered
-    into one batch of B rows (padded with NaN rows, which fail alone as bad input and cost
-    little), from the landings that turn the other way, with `warm_other_way_trials` trials;
-    per row the cheaper verified one."""
-    first = _stage(pipeline, x0, True, mesh)
-    if pipeline.warm_other_way is None:
-        return first
+def second_solve(pipeline: LandingPipeline, x0, first: LandingSolution, mesh: Mesh | None = None):
+    """Return (rows, solution) of the fast path's second solve after `first`: `warm_call` on the
+    rows `other_way_rows` picks, gathered into one batch of B rows (padded with NaN rows, which
+    fail alone as bad input and cost little), from the landings that turn the other way, with
+    `warm_other_way_trials` trials; solution is None where no row needs it."""
     rows, turn = other_way_rows(pipeline, np.asarray(x0), first)
     if rows.size == 0:
-        return first
+        return rows, None
     pad = x0.shape[0] - rows.size
     sub = jnp.concatenate([jnp.asarray(x0)[rows], jnp.full((pad, x0.shape[1]), jnp.nan, x0.dtype)])
     second = _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)]),
                     np.full(x0.shape[0], pipeline.warm_other_way_trials, np.int32))
-    return keep_cheaper(first, rows, second, pipeline.warm_neighbours)
+    return rows, second
+
+
+def solve_fast(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> LandingSolution:
+    """Return the fast path's `LandingSolution` of the batch x0 (B, 12): `warm_call` on every
+    row, then (unless `warm_other_way` is None) `second_solve`; per row the cheaper verified
+    solution."""
+    first = _stage(pipeline, x0, True, mesh)
+    if pipeline.warm_other_way is None:
+        return first
+    rows, second = second_solve(pipeline, x0, first, mesh)
+    return first if second is None else keep_cheaper(first, rows, second, pipeline.warm_neighbours)
 
 
 def fallback_size(batch: int, n_devices: int = 1) -> int:
