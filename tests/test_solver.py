@@ -57,6 +57,23 @@ def test_without_the_error_estimate_a_solve_reports_newton_convergence_alone():
         _lq_fixed(5, x0, tf, CollocationSolver(max_mesh_refinements=1, estimate_error=False))
 
 
+def test_refinement_rounds_resolve_only_the_paths_above_tol():
+    """11 nodes, tol 1e-4: two paths meet tol on the uniform mesh and keep round 0's solution;
+    the third does not, and one round on a mesh that equidistributes its error brings it under
+    tol. Each row is what it would be solved alone."""
+    x0, tf, tol = np.array([[1.5, -0.8], [0.05, 0.02], [3.0, 2.0]]), 2.0, 1e-4
+    uniform = _lq_fixed(11, x0, tf, CollocationSolver(tol=tol, max_mesh_refinements=0))
+    refined = _lq_fixed(11, x0, tf, CollocationSolver(tol=tol, max_mesh_refinements=2))
+    assert [int(s) for s in uniform.status] == [Status.SUCCESS, Status.SUCCESS, Status.TOLERANCE_NOT_MET]
+    assert np.asarray(refined.success).all()
+    np.testing.assert_array_equal(np.asarray(refined.mesh_refinements), [0, 0, 1])
+    assert float(refined.error[2]) <= tol < float(uniform.error[2])
+    np.testing.assert_array_equal(np.asarray(refined.y[:2]), np.asarray(uniform.y[:2]))
+    alone = _lq_fixed(11, x0[2:], tf, CollocationSolver(tol=tol, max_mesh_refinements=2))
+    np.testing.assert_allclose(np.asarray(refined.y[2]), np.asarray(alone.y[0]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(refined.tau[2]), np.asarray(alone.tau[0]), rtol=0, atol=1e-12)
+
+
 def test_fixed_time_solution_and_cost_match_the_closed_form():
     """At tol 1e-6 on 41 nodes the whole interpolant and the cost are within 1e-6 of exact."""
     model = lq_problem()

@@ -75,8 +75,6 @@ class CollocationSolver(eqx.Module):
     - `adapt_initial_mesh`: before Newton, move the nodes to equidistribute the error estimate
       of the initial guess. Worth it for warm starts (a guess near a solution has nearly the
       solution's error profile), so that N nodes go where the error is.
-    - `refine_fraction`: the size of the sub-batch that mesh refinement rounds re-solve, as a
-      fraction of the batch (more failing paths take more rounds, each at the sub-batch's cost).
     - `newton_tol_factor`: Newton stops when the relative midpoint residual is below this times
       `tol` (solve_bvp uses 0.05).
     - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
@@ -99,7 +97,6 @@ class CollocationSolver(eqx.Module):
     line_search_trials: int = eqx.field(static=True, default=4)
     exact_midpoint_jacobian: bool = eqx.field(static=True, default=False)
     adapt_initial_mesh: bool = eqx.field(static=True, default=False)
-    refine_fraction: float = eqx.field(static=True, default=0.125)
     newton_tol_factor: float = 0.05
     chord_contraction: float = 0.5
     sigma: float = 0.2
@@ -293,14 +290,16 @@ class CollocationSolver(eqx.Module):
             refresh = jnp.zeros(batch, bool) if lu_valid is None else ~lu_valid
         active = jnp.ones(batch, bool) if active is None else active
 
-        # Round 0 solves every path on its given mesh; later rounds (`_refine_round`) re-solve
-        # the paths whose error is above tol on meshes that equidistribute it.
-        state = self._newton(bvp, tau, y, p, args, active, lu, refresh)
-        c = self._assess(bvp, tau, state, args, state.iterations, state.jacobians, jnp.ones(batch, jnp.int32))
-        c = eqx.tree_at(lambda c: c.status, c, jnp.where(active, c.status, Status.MAX_ITERATIONS))
-        if self.max_mesh_refinements > 0:  # else no refinement body is traced (compile time)
-            c = lax.while_loop(lambda c: jnp.any(self._pending(c)),
-                               lambda c: self._refine_round(bvp, args, c), c)
+        # One loop over rounds, so that one Newton body serves them all (compile time): round 0
+        # solves every active path on its given mesh, later rounds re-solve the paths whose
+        # error is above tol on meshes that equidistribute it. A round's other rows are done
+        # from its start, so the Newton loop's compaction moves the pending ones into a small
+        # batch at once.
+        c = self._unsolved(bvp, tau, y, p, args, active, lu, refresh)
+        if self.max_mesh_refinements > 0:
+            c = lax.while_loop(lambda c: jnp.any(self._pending(c)), lambda c: self._round(bvp, args, c), c)
+        else:
+            c = self._round(bvp, args, c)
         return BVPSolution(
             tau=c.tau,
             y=c.state.y,
@@ -309,7 +308,7 @@ class CollocationSolver(eqx.Module):
             status=c.status,
             iterations=c.iterations,
             jacobians=c.jacobians,
-            mesh_refinements=c.rounds - 1,
+            mesh_refinements=jnp.maximum(c.rounds - 1, 0),
             error=c.error,
             rms_residuals=c.errors,
             bc_residual=c.bc_res,
@@ -354,33 +353,39 @@ class CollocationSolver(eqx.Module):
                             newton_res=newton_res, bc_res=bc_res, iterations=iterations,
                             jacobians=jacobians, rounds=rounds)
 
+    def _unsolved(self, bvp, tau, y, p, args, active, lu, refresh) -> _RefineState:
+        """The guesses as a `_RefineState` before round 0: the active paths pending (status
+        TOLERANCE_NOT_MET, round 0), the others MAX_ITERATIONS with 0 iterations."""
+        batch = y.shape[0]
+        res = self._residual(bvp, tau, y, p, args)
+        zeros = jnp.zeros(batch, jnp.int32)
+        step = jnp.zeros(y.shape[:2] + (bvp.n_state + bvp.n_params,), y.dtype)
+        status = jnp.where(active, Status.TOLERANCE_NOT_MET, Status.MAX_ITERATIONS).astype(jnp.int32)
+        state = _NewtonState(y, p, res, lu, step, jnp.zeros(batch, y.dtype), refresh, ~active,
+                             status, zeros, zeros)
+        c = self._assess(bvp, tau, state, args, zeros, zeros, zeros)
+        return eqx.tree_at(lambda c: c.status, c, status)
+
     def _pending(self, c: _RefineState):
-        """The paths that a further refinement round re-solves."""
+        """The paths that the next round solves: every active one in round 0, then those whose
+        error estimate is above tol, for at most `max_mesh_refinements` more rounds."""
         return (c.status == Status.TOLERANCE_NOT_MET) & (c.rounds <= self.max_mesh_refinements)
 
-    def _refine_round(self, bvp, args, c: _RefineState) -> _RefineState:
-        """One mesh refinement round: up to `refine_fraction` of the batch of the pending paths,
-        gathered into a sub-batch, re-solved on meshes that equidistribute their error estimate.
-
-        Under vmap a round costs the same for every path in it, so re-solving the whole batch
-        for a few failures would double the cost of a solve."""
-        batch = c.status.shape[0]
-        sub_batch = min(batch, max(1, int(round(self.refine_fraction * batch))))
-        mask = self._pending(c)
-        # The first `sub_batch` pending paths (stable order), padded with inactive ones.
-        idx = jnp.argsort(~mask, stable=True)[:sub_batch]
-        active = mask[idx]
-        sub = jax.tree_util.tree_map(lambda a: a[idx], c)
-        sub_args = jax.tree_util.tree_map(lambda a: a[idx], args)
-        old = sub.state
-        new_tau = jax.vmap(mesh.equidistribute)(sub.tau, sub.errors)
-        new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
-            sub.tau, old.y, old.res.f, new_tau
-        )
-        tau_s = _where(active, new_tau, sub.tau)
-        y_s = _where(active, new_y, old.y)
-        new_state = self._newton(bvp, tau_s, y_s, old.p, sub_args, active, old.lu, active)
-        update = self._assess(bvp, tau_s, new_state, sub_args, sub.iterations + new_state.iterations,
-                              sub.jacobians + new_state.jacobians, sub.rounds + 1)
-        update = _where(active, update, sub)
-        return jax.tree_util.tree_map(lambda full, part: full.at[idx].set(part), c, update)
+    def _round(self, bvp, args, c: _RefineState) -> _RefineState:
+        """One round: Newton on the pending paths, from their guess in round 0 and after that
+        on a mesh of the same size that equidistributes their error estimate."""
+        pending = self._pending(c)
+        old = c.state
+        tau, y, refresh = c.tau, old.y, old.refresh
+        if self.max_mesh_refinements > 0:
+            new_tau = jax.vmap(mesh.equidistribute)(c.tau, c.errors)
+            new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
+                c.tau, old.y, old.res.f, new_tau
+            )
+            move = pending & (c.rounds > 0)
+            tau, y = _where(move, new_tau, tau), _where(move, new_y, y)
+            refresh = refresh | move  # a new mesh needs a new Jacobian
+        state = self._newton(bvp, tau, y, old.p, args, pending, old.lu, refresh)
+        update = self._assess(bvp, tau, state, args, c.iterations + state.iterations,
+                              c.jacobians + state.jacobians, c.rounds + 1)
+        return _where(pending, update, c)
