@@ -8,8 +8,13 @@ a vectorised NumPy RHS and its analytic SymPy-generated Jacobian, at the same to
 run in this one process, so the ratio is robust to machine noise.
 
     python experiments/bench_solver.py --batch 256
+    LANDING_JAX_HOST_DEVICES=2 python experiments/bench_solver.py --batch 256 --chunked-lapack
 
-The last printed line is one JSON object: paths_per_s, scipy_paths_per_s, ratio, max_abs_diff
+With D host devices (LANDING_JAX_HOST_DEVICES=D, as for the CLI) the batch is split evenly over
+them (`jax.shard_map`); `--chunked-lapack` runs the solver's LAPACK calls in sub-batches that
+cannot deadlock there (`landing_jax.bvp._lapack`).
+
+The last printed line is one JSON object: devices, chunked_lapack, paths_per_s, scipy_paths_per_s, ratio, max_abs_diff
 (largest |y_ours - y_scipy| on a common grid of 201 points over paths both solved), success
 rates and peak_rss_mb.
 """
@@ -21,13 +26,18 @@ import sys
 import time
 from pathlib import Path
 
-import equinox as eqx
-import jax
+from landing_jax.cli import _use_host_devices
+
+_use_host_devices()  # before JAX starts its backends
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 from landing_jax.baselines.scipy_quadrotor import solve_fixed_time  # noqa: E402
 from landing_jax.bvp import CollocationSolver  # noqa: E402
@@ -52,20 +62,28 @@ def interpolate_paths(tau_from, y, tau_to):
     return out.reshape(y.shape[0], y.shape[2], -1).transpose(0, 2, 1)
 
 
-def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats):
+def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False):
     reps = -(-batch // x0.shape[0])
     pick = np.tile(np.arange(x0.shape[0]), reps)[:batch]
     tau = np.linspace(0.0, 1.0, n_nodes)
     y = interpolate_paths(tau_ref, y_ref, tau)[pick]
     bvp = PontryaginBVP(Quadrotor(), free_time=False)
-    solver = CollocationSolver(tol=tol, adapt_initial_mesh=True)
+    solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack)
     inputs = (
         jnp.tile(jnp.asarray(tau), (batch, 1)),
         jnp.asarray(y),
         jnp.zeros((batch, 0)),
         LandingArgs(jnp.asarray(x0[pick]), jnp.asarray(tf[pick])),
     )
-    solve = eqx.filter_jit(lambda *a: solver.solve(bvp, *a))
+    devices = jax.devices()
+    if len(devices) == 1:
+        solve = eqx.filter_jit(lambda *a: solver.solve(bvp, *a))
+    else:  # each device solves its slice of the batch
+        mesh = Mesh(np.array(devices), ("batch",))
+        spec = PartitionSpec("batch")
+        inputs = jax.device_put(inputs, NamedSharding(mesh, spec))
+        solve = eqx.filter_jit(jax.shard_map(lambda *a: solver.solve(bvp, *a), mesh=mesh,
+                                             in_specs=spec, out_specs=spec, check_vma=False))
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(*inputs))
     compile_s = time.perf_counter() - t0
@@ -92,13 +110,15 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3, help="timed runs (the best is kept)")
     parser.add_argument("--scipy-count", type=int, default=None,
                         help="problems scipy solves (default: all of them)")
+    parser.add_argument("--chunked-lapack", action="store_true",
+                        help="LAPACK calls in sub-batches (CollocationSolver(chunked_lapack=True))")
     args = parser.parse_args(argv)
 
     x0, tf, tau_ref, y_ref = load_problems()
     count = x0.shape[0] if args.scipy_count is None else min(args.scipy_count, x0.shape[0])
     scipy_results, scipy_s = run_scipy(x0, tf, tau_ref, y_ref, args.tol, count)
     sol, pick, compile_s, ours_s = run_landing_jax(
-        x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats
+        x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats, args.chunked_lapack
     )
 
     grid = np.linspace(0.0, 1.0, 201)
@@ -109,6 +129,8 @@ def main(argv=None):
         if success[b] and scipy_results[pick[b]].success:
             diffs.append(np.max(np.abs(ours[b] - scipy_results[pick[b]].sol.sol(grid).T)))
     out = {
+        "devices": jax.device_count(),
+        "chunked_lapack": args.chunked_lapack,
         "batch": args.batch,
         "nodes": args.nodes,
         "tol": args.tol,

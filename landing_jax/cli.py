@@ -276,9 +276,10 @@ def _use_host_devices(environ=os.environ) -> None:
     `landing_jax.solve` to shard its batch over. Must run before JAX starts its backends; an
     XLA_FLAGS that already sets a count is left alone.
 
-    Off by default: with two host devices, a 256-state benchmark hung (no CPU use for minutes,
-    no output), as XLA's CPU backend can when two batched LAPACK calls run at once, which two
-    devices' programs do; a 6-state solve ran."""
+    Several host devices run the solvers with `chunked_lapack` (whole-batch LAPACK calls of
+    two devices' programs can deadlock). Off by default: one device already keeps both cores
+    partly busy (XLA and LAPACK split large operations over its thread pool), and two devices
+    measured only a little faster (docs/results.md)."""
     flags = environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
         return

@@ -87,6 +87,9 @@ class CollocationSolver(eqx.Module):
       still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
       below `min_compacted_batch` are not used): an iteration costs the whole batch, and a
       Jacobian refresh that one slow path asks for would otherwise be paid by every path.
+    - `chunked_lapack`: run the batched LAPACK calls of the factorisations and solves in
+      sub-batches of a few matrices (`landing_jax.bvp._lapack`), as two or more host devices
+      need: whole-batch calls there can deadlock XLA's CPU backend.
     """
 
     tol: float = 1e-3
@@ -104,6 +107,7 @@ class CollocationSolver(eqx.Module):
     estimate_error: bool = eqx.field(static=True, default=True)
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
     min_compacted_batch: int = eqx.field(static=True, default=8)
+    chunked_lapack: bool = eqx.field(static=True, default=False)
 
     # ---- per-path pieces, vmapped over the batch -----------------------------------------
     def _residual(self, bvp, tau, y, p, args):
@@ -112,13 +116,13 @@ class CollocationSolver(eqx.Module):
     def _factor(self, bvp, tau, y, p, args, res):
         def one(tau, y, p, args, res):
             blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
-            return staircase.factor(blocks)
+            return staircase.factor(blocks, self.chunked_lapack)
 
         return jax.vmap(one)(tau, y, p, args, res)
 
     def _solve(self, bvp, lu, res):
         def one(lu, res):
-            return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params))
+            return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params), chunked=self.chunked_lapack)
 
         return jax.vmap(one)(lu, res)
 

@@ -15,11 +15,15 @@ runs the substitutions as unrolled column sweeps over that axis: each operation 
 whole batch at once, which on CPU is several times faster than per-path triangular-solve calls.
 """
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import equinox as eqx
 import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Float, Int
 
+from . import _lapack
 from ._collocation import JacobianBlocks
 
 
@@ -44,34 +48,45 @@ class StaircaseLU(eqx.Module):
         return jnp.min(diag) / jnp.maximum(jnp.max(diag), jnp.finfo(diag.dtype).tiny)
 
 
-def _lower_unit_solve(lu, b):
-    return lax.linalg.triangular_solve(
-        lu, b[:, None], left_side=True, lower=True, unit_diagonal=True
-    )[:, 0]
+class _Ops(NamedTuple):
+    lu: Callable
+    lower_unit_solve: Callable  # L x = b, b a matrix
+    upper_solve: Callable  # U x = b, b a matrix
 
 
-def _upper_solve(lu, b):
-    return lax.linalg.triangular_solve(lu, b[:, None], left_side=True, lower=False)[:, 0]
+def _plain_lower_unit_solve(a, b):
+    return lax.linalg.triangular_solve(a, b, left_side=True, lower=True, unit_diagonal=True)
 
 
-def factor(blocks: JacobianBlocks) -> StaircaseLU:
-    """Return the LU factors of the staircase matrix `blocks` (one path)."""
+def _plain_upper_solve(a, b):
+    return lax.linalg.triangular_solve(a, b, left_side=True, lower=False)
+
+
+_PLAIN = _Ops(lax.linalg.lu, _plain_lower_unit_solve, _plain_upper_solve)
+_CHUNKED = _Ops(_lapack.lu, _lapack.lower_unit_solve, _lapack.upper_solve)
+
+
+def factor(blocks: JacobianBlocks, chunked: bool = False) -> StaircaseLU:
+    """Return the LU factors of the staircase matrix `blocks` (one path).
+
+    `chunked=True` makes the batched LAPACK calls of a vmapped factorisation small enough to
+    be safe on several host devices (`landing_jax.bvp._lapack`); it cannot be differentiated.
+    """
+    ops = _CHUNKED if chunked else _PLAIN
     q_a, m = blocks.bc_left.shape
 
     def eliminate(carry, panel):
         s, r = panel
-        lu, _, perm = lax.linalg.lu(jnp.concatenate([carry, s], axis=0))
+        lu, _, perm = ops.lu(jnp.concatenate([carry, s], axis=0))
         right = jnp.concatenate([jnp.zeros((q_a, m), r.dtype), r], axis=0)[perm]
-        upper_right = lax.linalg.triangular_solve(
-            lu[:m], right[:m], left_side=True, lower=True, unit_diagonal=True
-        )
+        upper_right = ops.lower_unit_solve(lu[:m], right[:m])
         next_carry = right[m:] - lu[m:] @ upper_right
         return next_carry, (lu, perm, upper_right)
 
     carry, (panel_lu, panel_perm, upper_right) = lax.scan(
         eliminate, blocks.bc_left, (blocks.left, blocks.right)
     )
-    final_lu, _, final_perm = lax.linalg.lu(jnp.concatenate([carry, blocks.bc_right], axis=0))
+    final_lu, _, final_perm = ops.lu(jnp.concatenate([carry, blocks.bc_right], axis=0))
     return StaircaseLU(panel_lu, panel_perm, upper_right, final_lu, final_perm)
 
 
@@ -80,9 +95,18 @@ def solve(
     b_left: Float[Array, " qa"],
     b_interior: Float[Array, "N-1 m"],
     b_right: Float[Array, " qb"],
+    chunked: bool = False,
 ) -> Float[Array, "N m"]:
-    """Return z (N, m) solving the factorised staircase system for one right-hand side."""
+    """Return z (N, m) solving the factorised staircase system for one right-hand side
+    (`chunked` as for `factor`)."""
+    ops = _CHUNKED if chunked else _PLAIN
     m = lu.final_lu.shape[0]
+
+    def _lower_unit_solve(a, b):
+        return ops.lower_unit_solve(a, b[:, None])[:, 0]
+
+    def _upper_solve(a, b):
+        return ops.upper_solve(a, b[:, None])[:, 0]
 
     def forward(carry, panel):
         panel_lu, perm, b = panel

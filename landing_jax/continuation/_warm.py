@@ -156,7 +156,7 @@ def warm_march(
 
     def tangent(lu, dx):
         zero = jnp.zeros((n_int, n + bvp.n_params), dx.dtype)
-        dz = staircase.solve(lu, dx, zero, jnp.zeros(n_right, dx.dtype))
+        dz = staircase.solve(lu, dx, zero, jnp.zeros(n_right, dx.dtype), chunked=solver.chunked_lapack)
         return dz[:, :n], dz[0, n:]
 
     def body(c: _WarmState) -> _WarmState:

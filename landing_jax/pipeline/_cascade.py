@@ -26,6 +26,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._status import Status
 from ._pipeline import LandingPipeline
+from ._sharding import for_devices
 from ._solution import LandingSolution
 
 
@@ -51,6 +52,9 @@ def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=No
     """Run `warm_call` (with `turn`, zeros by default, and the trial budget `budget`, all of
     them by default: arrays, so that one program serves both fast-path solves) or `__call__`
     on x0, split over `mesh` where given."""
+    sharded = mesh is not None and x0.shape[0] % mesh.shape["batch"] == 0
+    if sharded:
+        pipeline = for_devices(pipeline, mesh)
     if warm:
         batch = x0.shape[0]
         turn = jnp.zeros(batch, jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
@@ -59,7 +63,7 @@ def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=No
         fn, args = pipeline.warm_call, (x0, turn, budget)
     else:
         fn, args = pipeline, (x0,)
-    if mesh is None or x0.shape[0] % mesh.shape["batch"]:
+    if not sharded:
         return _run_warm(pipeline, *args) if warm else run_full(pipeline, *args)
     args = tuple(jax.device_put(a, NamedSharding(mesh, PartitionSpec("batch"))) for a in args)
     return _run_on_mesh(fn, args, mesh)

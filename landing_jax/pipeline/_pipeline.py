@@ -109,6 +109,9 @@ class LandingPipeline(eqx.Module):
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
+    - `chunked_lapack`: the solvers' batched LAPACK calls run in sub-batches of a few
+      matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
+      with whole-batch calls their programs can deadlock in XLA's CPU backend.
     """
 
     model: Quadrotor
@@ -138,6 +141,7 @@ class LandingPipeline(eqx.Module):
     warm_other_way_trials: int = eqx.field(static=True, default=16)
     warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
+    chunked_lapack: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if self.yaw_wrap not in ("none", "predictor", "all"):
@@ -221,7 +225,8 @@ class LandingPipeline(eqx.Module):
         fixed = PontryaginBVP(this.model, free_time=False)
         cand_x0_d = jnp.tile(safe_x0_d, (n_cand, 1))
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
-                                         max_jacobians=self.march_max_jacobians)
+                                         max_jacobians=self.march_max_jacobians,
+                                         chunked_lapack=self.chunked_lapack)
 
         if self.schedule == "adaptive":
             march = adaptive_march(march_solver, fixed, march_x0, cand_tf, self.n_nodes,
@@ -267,7 +272,8 @@ class LandingPipeline(eqx.Module):
         # of fewer than 32 rows it saves less run time than it costs (docs/results.md).
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
-                                         max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32)
+                                         max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32,
+                                         chunked_lapack=self.chunked_lapack)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
                            cand_x0, self.warm_control, active=cand_valid,
@@ -283,7 +289,8 @@ class LandingPipeline(eqx.Module):
         zero_turn = jnp.zeros(k * batch, dtype)
         final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol,
                                          max_mesh_refinements=self.warm_mesh_refinements,
-                                         adapt_initial_mesh=True, min_compacted_batch=32)
+                                         adapt_initial_mesh=True, min_compacted_batch=32,
+                                         chunked_lapack=self.chunked_lapack)
         return self._finish(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
                             jnp.tile(safe_x0_d, (k, 1)), cand_valid, march.iterations,
                             march.steps, fast_path=True, final_solver=final_solver,
@@ -302,7 +309,7 @@ class LandingPipeline(eqx.Module):
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
         free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
         if final_solver is None:
-            final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol)
+            final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, chunked_lapack=self.chunked_lapack)
         if refine_fraction is None:
             refine_fraction = self.refine_fraction
         guess_p = cand_tf[:, None] if guess.p.shape[1] == 0 else guess.p

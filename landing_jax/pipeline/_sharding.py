@@ -12,6 +12,8 @@ whose local shards (`.addressable_shards`) each process saves. The dataset gener
 (`landing_jax.data`) are the simpler alternative: one independent process per chunk range.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import numpy as np
@@ -27,6 +29,16 @@ def batch_mesh(devices=None) -> Mesh:
     """Return a one-axis mesh named "batch" over `devices` (default: all of `jax.devices()`)."""
     devices = jax.devices() if devices is None else list(devices)
     return Mesh(np.array(devices), ("batch",))
+
+
+def for_devices(pipeline: LandingPipeline, mesh: Mesh) -> LandingPipeline:
+    """`pipeline` as it must run on the devices of `mesh`: on several CPU (host) devices with
+    `chunked_lapack`, since their programs run at once and whole-batch LAPACK calls could then
+    deadlock XLA's CPU backend (`landing_jax.bvp._lapack`); elsewhere unchanged."""
+    devices = mesh.devices.flat
+    if mesh.size > 1 and all(d.platform == "cpu" for d in devices):
+        return dataclasses.replace(pipeline, chunked_lapack=True)
+    return pipeline
 
 
 @eqx.filter_jit
@@ -47,8 +59,8 @@ def solve_sharded(
     dropped from the result.
     """
     x0 = _validated_x0(x0)
-    pipeline = _resolve_pipeline(pipeline, options)
     mesh = batch_mesh() if mesh is None else mesh
+    pipeline = for_devices(_resolve_pipeline(pipeline, options), mesh)
     n_dev = mesh.shape["batch"]
     batch = x0.shape[0]
     x0 = pad_rows(x0, -(-batch // n_dev) * n_dev)

@@ -1,0 +1,125 @@
+"""Chunked LAPACK calls: the same factors and solutions as the plain calls, and no deadlock when
+two host devices factorise at once (each run in a fresh process, since the device count is fixed
+when JAX starts)."""
+
+import dataclasses
+import os
+import re
+import subprocess
+import sys
+import textwrap
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_collocation import _random_blocks
+
+from landing_jax.bvp import staircase_factor as factor
+from landing_jax.bvp import staircase_solve as solve
+from landing_jax.bvp._lapack import CHUNK
+from landing_jax.models import sample_initial_states
+from landing_jax.pipeline import default_pipeline
+
+
+def _stack(blocks_list):
+    return jax.tree.map(lambda *a: jnp.stack(a), *blocks_list)
+
+
+@pytest.mark.parametrize("batch", [1, 3, 4, 9])
+def test_chunked_factor_and_solve_equal_the_plain_ones_under_vmap(rng, batch):
+    """Any batch size, with or without a remainder after the chunks of 4."""
+    n_nodes, m, q_a = 7, 5, 2
+    blocks = _stack([_random_blocks(rng, n_nodes, m, q_a) for _ in range(batch)])
+    rhs = (jnp.asarray(rng.normal(size=(batch, q_a))), jnp.asarray(rng.normal(size=(batch, n_nodes - 1, m))),
+           jnp.asarray(rng.normal(size=(batch, m - q_a))))
+
+    def run(chunked):
+        lu = jax.vmap(lambda b: factor(b, chunked))(blocks)
+        return lu, jax.vmap(lambda lu, *b: solve(lu, *b, chunked=chunked))(lu, *rhs)
+
+    (lu_c, z_c), (lu_p, z_p) = jax.jit(run, static_argnums=0)(True), jax.jit(run, static_argnums=0)(False)
+    for a, b in zip(jax.tree.leaves((lu_c, z_c)), jax.tree.leaves((lu_p, z_p))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-13)
+
+
+_TWO_DEVICES = textwrap.dedent(
+    """
+    import os
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    import sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    sys.path.insert(0, sys.argv[1])
+    from test_collocation import _random_blocks
+    from landing_jax.bvp import staircase_factor as factor, staircase_solve as solve
+
+    # The staircase of the quadrotor's free-time problem (m = 25) on 41 nodes, 32 paths per device.
+    rng = np.random.default_rng(0)
+    n_nodes, m, q_a, batch = 41, 25, 13, 64
+    blocks = jax.tree.map(lambda *a: jnp.stack(a), *[_random_blocks(rng, n_nodes, m, q_a) for _ in range(batch)])
+    b = jnp.asarray(rng.normal(size=(batch, n_nodes - 1, m)))
+
+    def iterate(blocks, b):
+        def body(_, z):
+            lu = jax.vmap(lambda bl: factor(bl, True))(blocks)
+            return jax.vmap(lambda lu, z: solve(lu, z[0, :q_a], z[1:], z[0, q_a:], chunked=True))(lu, z)
+        return jax.lax.fori_loop(0, 20, body, jnp.concatenate([b[:, :1], b], axis=1))
+
+    mesh = Mesh(np.array(jax.devices()), ("batch",))
+    spec = PartitionSpec("batch")
+    sharded = jax.jit(jax.shard_map(iterate, mesh=mesh, in_specs=spec, out_specs=spec))
+    args = jax.device_put((blocks, b), NamedSharding(mesh, spec))
+    two = np.asarray(sharded(*args))
+    one = np.asarray(jax.jit(iterate)(blocks, b))
+    assert jax.device_count() == 2 and np.isfinite(one).all()
+    np.testing.assert_allclose(two, one, rtol=1e-12, atol=1e-12)
+    print("ok")
+    """
+)
+
+
+def test_two_host_devices_factorise_at_once_without_deadlock():
+    """Two devices, each running batched factorisations and solves in a loop: with plain LAPACK
+    calls this hangs within a few iterations (both pool threads wait on pieces of their calls);
+    chunked, it finishes, with the one-device answers."""
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    tests_dir = os.path.dirname(os.path.abspath(__file__))
+    try:
+        run = subprocess.run([sys.executable, "-c", _TWO_DEVICES, tests_dir], env=env, capture_output=True,
+                             text=True, timeout=300)
+    except subprocess.TimeoutExpired:
+        pytest.fail("two host devices deadlocked (no result in 300 s)")
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.strip().endswith("ok")
+
+
+def _lapack_batches(hlo_text: str) -> list[int]:
+    """The batch size (leading dimension of the first operand) of every LAPACK custom call."""
+    calls = re.findall(r"custom_call @lapack_\w+\(.*?\) \{.*?\} : \(tensor<(\d+)x", hlo_text)
+    return [int(b) for b in calls]
+
+
+@pytest.mark.parametrize("stage", ["warm_call", "__call__"])
+def test_a_pipeline_for_several_devices_makes_only_small_lapack_calls(stage):
+    """The fast path's and the fallback's programs with `chunked_lapack` (as `solve` builds them
+    for several devices): every LAPACK call of the lowered program holds at most CHUNK matrices,
+    while the default program's calls hold whole batches."""
+    pipeline = default_pipeline()
+    batch = 8
+    x0 = jnp.asarray(sample_initial_states(jax.random.key(0), batch))
+    turn, budget = jnp.zeros(batch, jnp.int32), jnp.full(batch, 10, jnp.int32)
+
+    def lowered(p):
+        if stage == "warm_call":
+            return eqx.filter_jit(lambda p, x, t, b: p.warm_call(x, t, b)).lower(p, x0, turn, budget).as_text()
+        return eqx.filter_jit(lambda p, x: p(x)).lower(p, x0).as_text()
+
+    chunked = _lapack_batches(lowered(dataclasses.replace(pipeline, chunked_lapack=True)))
+    assert chunked and max(chunked) <= CHUNK
+    assert max(_lapack_batches(lowered(pipeline))) >= batch
