@@ -59,6 +59,11 @@ class WarmMarch(eqx.Module):
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25, 0.0625))
     min_compacted_batch: int = eqx.field(static=True, default=8)
 
+    def full_budget(self, n_starts: int) -> int:
+        """The trials a row may use over `n_starts` starts without a `trial_budget`: all of
+        every start's."""
+        return n_starts * self.max_trials
+
 
 class _WarmState(eqx.Module):
     budget: Int[Array, " B"]  # trials over all starts
@@ -122,7 +127,7 @@ def warm_march(
     dtype = x_start.dtype
     starts_tf = tf.astype(dtype)
     active = jnp.ones(batch, bool) if active is None else active
-    budget = jnp.full(batch, n_starts * control.max_trials, jnp.int32) if trial_budget is None else trial_budget
+    budget = jnp.full(batch, control.full_budget(n_starts), jnp.int32) if trial_budget is None else trial_budget
     # The first start as the carry (its placeholder factorisation is never used: `has_lu` is
     # False until the polishing solve).
     start = initial_carry(solver, bvp, tau, y[:, 0], starts_tf[:, :1],

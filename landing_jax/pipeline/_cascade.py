@@ -58,7 +58,7 @@ def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=No
     if warm:
         batch = x0.shape[0]
         turn = jnp.zeros(batch, jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
-        every = pipeline.warm_attempts * pipeline.warm_control.max_trials
+        every = pipeline.warm_control.full_budget(pipeline.warm_attempts)
         budget = jnp.full(batch, every, jnp.int32) if budget is None else jnp.asarray(budget, jnp.int32)
         fn, args = pipeline.warm_call, (x0, turn, budget)
     else:
