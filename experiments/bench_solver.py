@@ -62,28 +62,38 @@ def interpolate_paths(tau_from, y, tau_to):
     return out.reshape(y.shape[0], y.shape[2], -1).transpose(0, 2, 1)
 
 
-def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False):
-    reps = -(-batch // x0.shape[0])
-    pick = np.tile(np.arange(x0.shape[0]), reps)[:batch]
+def problem_batch(x0, tf, tau_ref, y_ref, batch, n_nodes):
+    """Return (pick, inputs): the problem of each of `batch` rows (the problems repeated), and
+    the solver's (tau, y, p, args) for them on a uniform mesh of `n_nodes`."""
+    pick = np.resize(np.arange(x0.shape[0]), batch)
     tau = np.linspace(0.0, 1.0, n_nodes)
     y = interpolate_paths(tau_ref, y_ref, tau)[pick]
-    bvp = PontryaginBVP(Quadrotor(), free_time=False)
-    solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack)
     inputs = (
         jnp.tile(jnp.asarray(tau), (batch, 1)),
         jnp.asarray(y),
         jnp.zeros((batch, 0)),
         LandingArgs(jnp.asarray(x0[pick]), jnp.asarray(tf[pick])),
     )
-    devices = jax.devices()
+    return pick, inputs
+
+
+def batched_solve(solver, bvp, inputs, devices):
+    """Return (solve, inputs): the jitted batched solve, on one device or with the batch split
+    over several (`jax.shard_map`), and the inputs placed for it."""
     if len(devices) == 1:
-        solve = eqx.filter_jit(lambda *a: solver.solve(bvp, *a))
-    else:  # each device solves its slice of the batch
-        mesh = Mesh(np.array(devices), ("batch",))
-        spec = PartitionSpec("batch")
-        inputs = jax.device_put(inputs, NamedSharding(mesh, spec))
-        solve = eqx.filter_jit(jax.shard_map(lambda *a: solver.solve(bvp, *a), mesh=mesh,
-                                             in_specs=spec, out_specs=spec, check_vma=False))
+        return eqx.filter_jit(lambda *a: solver.solve(bvp, *a)), inputs
+    mesh = Mesh(np.array(devices), ("batch",))
+    spec = PartitionSpec("batch")
+    solve = eqx.filter_jit(jax.shard_map(lambda *a: solver.solve(bvp, *a), mesh=mesh,
+                                         in_specs=spec, out_specs=spec, check_vma=False))
+    return solve, jax.device_put(inputs, NamedSharding(mesh, spec))
+
+
+def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False):
+    pick, inputs = problem_batch(x0, tf, tau_ref, y_ref, batch, n_nodes)
+    bvp = PontryaginBVP(Quadrotor(), free_time=False)
+    solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack)
+    solve, inputs = batched_solve(solver, bvp, inputs, jax.devices())
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(*inputs))
     compile_s = time.perf_counter() - t0

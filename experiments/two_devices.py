@@ -17,19 +17,16 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
-import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_solver import interpolate_paths, load_problems  # noqa: E402
-from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
+from bench_solver import batched_solve, load_problems, problem_batch  # noqa: E402
 
 from landing_jax.bvp import CollocationSolver  # noqa: E402
 from landing_jax.models import Quadrotor  # noqa: E402
-from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
+from landing_jax.ocp import PontryaginBVP  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,20 +36,12 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args(argv)
     x0, tf, tau_ref, y_ref = load_problems()
-    pick = np.resize(np.arange(x0.shape[0]), args.batch)
-    tau = np.linspace(0.0, 1.0, args.nodes)
-    inputs = (jnp.tile(jnp.asarray(tau), (args.batch, 1)), jnp.asarray(interpolate_paths(tau_ref, y_ref, tau)[pick]),
-              jnp.zeros((args.batch, 0)), LandingArgs(jnp.asarray(x0[pick]), jnp.asarray(tf[pick])))
+    _, inputs = problem_batch(x0, tf, tau_ref, y_ref, args.batch, args.nodes)
     bvp = PontryaginBVP(Quadrotor(), free_time=False)
-    one_solver = CollocationSolver(adapt_initial_mesh=True)
-    two_solver = CollocationSolver(adapt_initial_mesh=True, chunked_lapack=True)
-    one = eqx.filter_jit(lambda *a: one_solver.solve(bvp, *a))
-    mesh = Mesh(np.array(jax.devices()), ("batch",))
-    spec = PartitionSpec("batch")
-    two = eqx.filter_jit(jax.shard_map(lambda *a: two_solver.solve(bvp, *a), mesh=mesh, in_specs=spec,
-                                       out_specs=spec, check_vma=False))
-    sharded = jax.device_put(inputs, NamedSharding(mesh, spec))
-    runs = {"one_device": (one, inputs), "two_devices": (two, sharded)}
+    one, one_inputs = batched_solve(CollocationSolver(adapt_initial_mesh=True), bvp, inputs, jax.devices()[:1])
+    two, two_inputs = batched_solve(CollocationSolver(adapt_initial_mesh=True, chunked_lapack=True), bvp,
+                                    inputs, jax.devices())
+    runs = {"one_device": (one, one_inputs), "two_devices": (two, two_inputs)}
     results = {name: jax.block_until_ready(fn(*x)) for name, (fn, x) in runs.items()}  # compile
     times = {name: [] for name in runs}
     for _ in range(args.rounds):

@@ -35,8 +35,7 @@ def for_devices(pipeline: LandingPipeline, mesh: Mesh) -> LandingPipeline:
     """`pipeline` as it must run on the devices of `mesh`: on several CPU (host) devices with
     `chunked_lapack`, since their programs run at once and whole-batch LAPACK calls could then
     deadlock XLA's CPU backend (`landing_jax.bvp._lapack`); elsewhere unchanged."""
-    devices = mesh.devices.flat
-    if mesh.size > 1 and all(d.platform == "cpu" for d in devices):
+    if mesh.size > 1 and all(d.platform == "cpu" for d in mesh.devices.flat):
         return dataclasses.replace(pipeline, chunked_lapack=True)
     return pipeline
 
