@@ -3,9 +3,10 @@
 from ._collocation import JacobianBlocks, Residual, jacobian, residual
 from ._implicit import implicit_solution
 from ._mesh import equidistribute, hermite_evaluate, rms_residuals
-from ._newton import CollocationSolver
+from ._newton import ChordNewton, NewtonState
 from ._problem import AbstractTwoPointBVP
 from ._solution import BVPSolution
+from ._solver import CollocationSolver, RoundState
 from ._staircase import StaircaseLU
 from ._staircase import factor as staircase_factor
 from ._staircase import solve as staircase_solve
@@ -13,9 +14,12 @@ from ._staircase import solve as staircase_solve
 __all__ = [
     "AbstractTwoPointBVP",
     "BVPSolution",
+    "ChordNewton",
     "CollocationSolver",
     "JacobianBlocks",
+    "NewtonState",
     "Residual",
+    "RoundState",
     "StaircaseLU",
     "equidistribute",
     "hermite_evaluate",

@@ -46,6 +46,14 @@ def initial_carry(solver, bvp, tau, y, p, args) -> BVPSolution:
     return eqx.tree_at(lambda s: (s.tau, s.y, s.p), blank, (tau, y, p))
 
 
+class MarchProblem(eqx.Module):
+    """What every trial of a march solves: the BVP, with the collocation solver of the trial
+    (the `problem` of the marches' `init` / `step` / `terminate`)."""
+
+    solver: CollocationSolver
+    bvp: PontryaginBVP
+
+
 class MarchResult(eqx.Module):
     """The last fixed-time solution of a march, per path, and where the march failed."""
 

@@ -32,17 +32,42 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .._compaction import compacting_while_loop, compaction_sizes
+from .._compaction import compaction_sizes
+from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
 from .._tree import where_batch as _where
 from ..bvp import BVPSolution, CollocationSolver
 from ..bvp import _staircase as staircase
 from ..ocp import LandingArgs, PontryaginBVP
-from ._marching import MarchResult, initial_carry
+from ._marching import MarchProblem, MarchResult, initial_carry
 
 
-class WarmMarch(eqx.Module):
-    """Step-size control of the warm march (see the module docstring)."""
+class WarmState(eqx.Module):
+    budget: Int[Array, " B"]  # trials over all starts
+    starts_x: Float[Array, "B R n"]
+    starts_y: Float[Array, "B R N m"]
+    starts_tf: Float[Array, "B R"]
+    attempt: Int[Array, " B"]  # which start the row is marching from
+    x_start: Float[Array, "B n"]
+    x_target: Float[Array, "B n"]
+    sol: BVPSolution
+    has_lu: Bool[Array, " B"]  # `sol.lu` is a factorisation on `sol`'s mesh
+    polishing: Bool[Array, " B"]  # the next trip solves at s = 0
+    s: Float[Array, " B"]  # last converged s
+    step: Float[Array, " B"]
+    running: Bool[Array, " B"]
+    reached: Bool[Array, " B"]
+    failed_step: Int[Array, " B"]
+    failed_status: Int[Array, " B"]
+    trials: Int[Array, " B"]  # over all starts
+    attempt_trials: Int[Array, " B"]  # from the current start
+    iterations: Int[Array, " B"]
+    jacobians: Int[Array, " B"]
+
+
+class WarmMarch(AbstractBatchedIteration):
+    """The warm march as a batched iteration, and its step-size control (see the module
+    docstring): one `step` is one trial of every running row. `warm_march` runs it."""
 
     first_step: float = 1.0
     grow: float = 2.0
@@ -64,28 +89,109 @@ class WarmMarch(eqx.Module):
         every start's."""
         return n_starts * self.max_trials
 
+    def init(self, problem: MarchProblem, x_start, tau, y, tf, x_target, active, trial_budget) -> WarmState:
+        """The state before the first trip: each active row polishes its first start at s = 0
+        (`warm_march` documents the arguments)."""
+        batch, n_starts = x_start.shape[:2]
+        dtype = x_start.dtype
+        starts_tf = tf.astype(dtype)
+        active = jnp.ones(batch, bool) if active is None else active
+        budget = jnp.full(batch, self.full_budget(n_starts), jnp.int32) if trial_budget is None else trial_budget
+        # The first start as the carry (its placeholder factorisation is never used: `has_lu` is
+        # False until the polishing solve).
+        start = initial_carry(problem.solver, problem.bvp, tau, y[:, 0], starts_tf[:, :1],
+                              LandingArgs(x_start[:, 0], starts_tf[:, 0]))
+        zeros = jnp.zeros(batch, jnp.int32)
+        return WarmState(
+            budget=budget,
+            starts_x=x_start,
+            starts_y=y,
+            starts_tf=starts_tf,
+            attempt=zeros,
+            x_start=x_start[:, 0],
+            x_target=x_target,
+            sol=start,
+            has_lu=jnp.zeros(batch, bool),
+            polishing=active,
+            s=jnp.zeros(batch, dtype),
+            step=jnp.full(batch, self.first_step, dtype),
+            running=active,
+            reached=jnp.zeros(batch, bool),
+            failed_step=zeros - 1,
+            failed_status=zeros,
+            trials=zeros,
+            attempt_trials=zeros,
+            iterations=zeros,
+            jacobians=zeros,
+        )
 
-class _WarmState(eqx.Module):
-    budget: Int[Array, " B"]  # trials over all starts
-    starts_x: Float[Array, "B R n"]
-    starts_y: Float[Array, "B R N m"]
-    starts_tf: Float[Array, "B R"]
-    attempt: Int[Array, " B"]  # which start the row is marching from
-    x_start: Float[Array, "B n"]
-    x_target: Float[Array, "B n"]
-    sol: BVPSolution
-    has_lu: Bool[Array, " B"]  # `sol.lu` is a factorisation on `sol`'s mesh
-    polishing: Bool[Array, " B"]  # the next trip solves at s = 0
-    s: Float[Array, " B"]  # last converged s
-    step: Float[Array, " B"]
-    running: Bool[Array, " B"]
-    reached: Bool[Array, " B"]
-    failed_step: Int[Array, " B"]
-    failed_status: Int[Array, " B"]
-    trials: Int[Array, " B"]  # over all starts
-    attempt_trials: Int[Array, " B"]  # from the current start
-    iterations: Int[Array, " B"]
-    jacobians: Int[Array, " B"]
+    def terminate(self, problem: MarchProblem, c: WarmState) -> Bool[Array, " B"]:
+        return ~c.running
+
+    def step(self, problem: MarchProblem, c: WarmState) -> WarmState:
+        """One trial of every running row: a polishing solve at s = 0, or a step from the last
+        converged s, whose size then grows or shrinks; a row that gives up moves on to its next
+        start."""
+        solver, bvp = problem.solver, problem.bvp
+        n_starts = c.starts_x.shape[1]
+        # A polishing trip solves at s = 0 itself; the others step on from the last s.
+        s_try = jnp.where(c.polishing, c.s, jnp.minimum(1.0, c.s + c.step))
+        prev = c.sol
+        dx = c.x_target - c.x_start
+        x_s = c.x_start + s_try[:, None] * dx
+        dy, dp = jax.vmap(lambda lu, dx: _tangent(solver, bvp, lu, dx, prev.tau.shape[1]))(prev.lu, dx)
+        ds = s_try - c.s
+        # Without a factorisation (polishing, or a start that did not polish) a trial starts
+        # from z itself.
+        y_guess = _where(c.has_lu, prev.y + ds[:, None, None] * dy, prev.y)
+        p_guess = _where(c.has_lu, prev.p + ds[:, None] * dp, prev.p)
+        sol = solver.solve(bvp, prev.tau, y_guess, p_guess, LandingArgs(x_s, p_guess[:, 0]),
+                           lu=prev.lu, lu_valid=c.has_lu, active=c.running)
+        run = c.running
+        polish = run & c.polishing
+        run_step = run & ~c.polishing
+        ok = run & _accepted(sol, self) & (sol.p[:, 0] > 0)
+        step_ok = ok & run_step
+        fast = sol.iterations <= self.fast_iterations
+        step = jnp.where(step_ok & fast, c.step * self.grow, c.step)
+        step = jnp.where(run_step & ~ok, c.step * self.shrink, step)
+        trials = c.attempt_trials + run_step
+        reached = c.reached | (step_ok & (s_try >= 1.0))
+        gave_up = run_step & ~ok & ((step < self.min_step) | (trials >= self.max_trials))
+        gave_up = gave_up | (step_ok & ~reached & (trials >= self.max_trials))
+        out_of_budget = run_step & ~reached & (c.trials + run_step >= c.budget)
+        # A row that gave up starts again from its next start, if it has one and trials left.
+        again = gave_up & (c.attempt + 1 < n_starts) & ~out_of_budget
+        gave_up = gave_up | out_of_budget
+        attempt = jnp.minimum(c.attempt + again, n_starts - 1)
+        take = lambda a: jnp.take_along_axis(a, attempt.reshape((-1,) + (1,) * (a.ndim - 1)), axis=1)[:, 0]
+        restart = eqx.tree_at(lambda s: (s.y, s.p), prev, (take(c.starts_y), take(c.starts_tf)[:, None]))
+        gave_up = gave_up & ~again
+        new_sol = _where(ok, sol, prev)
+        return WarmState(
+            budget=c.budget,
+            starts_x=c.starts_x,
+            starts_y=c.starts_y,
+            starts_tf=c.starts_tf,
+            attempt=attempt,
+            x_start=_where(again, take(c.starts_x), c.x_start),
+            x_target=c.x_target,
+            # A start that did not polish keeps the given guess (its trials start from it).
+            sol=_where(again, restart, new_sol),
+            # A failed trial's factorisation is at a state that was not reached: keep the old.
+            has_lu=(c.has_lu | ok) & ~again,
+            polishing=(c.polishing & ~polish) | again,
+            s=jnp.where(again, 0.0, jnp.where(step_ok, s_try, c.s)),
+            step=jnp.where(again, self.first_step, step),
+            running=run & ~reached & ~gave_up,
+            reached=reached,
+            failed_step=jnp.where(gave_up, trials - 1, c.failed_step),
+            failed_status=jnp.where(gave_up, sol.status, c.failed_status),
+            trials=c.trials + run_step,
+            attempt_trials=jnp.where(again, 0, trials),
+            iterations=c.iterations + jnp.where(run, sol.iterations, 0),
+            jacobians=c.jacobians + jnp.where(run, sol.jacobians, 0),
+        )
 
 
 def warm_march(
@@ -123,111 +229,21 @@ def warm_march(
     """
     if not bvp.free_time:
         raise ValueError("warm_march continues free-time extremals; pass a free-time BVP")
-    batch, n_starts = x_start.shape[:2]
-    dtype = x_start.dtype
-    starts_tf = tf.astype(dtype)
-    active = jnp.ones(batch, bool) if active is None else active
-    budget = jnp.full(batch, control.full_budget(n_starts), jnp.int32) if trial_budget is None else trial_budget
-    # The first start as the carry (its placeholder factorisation is never used: `has_lu` is
-    # False until the polishing solve).
-    start = initial_carry(solver, bvp, tau, y[:, 0], starts_tf[:, :1],
-                          LandingArgs(x_start[:, 0], starts_tf[:, 0]))
-    zeros = jnp.zeros(batch, jnp.int32)
-    state = _WarmState(
-        budget=budget,
-        starts_x=x_start,
-        starts_y=y,
-        starts_tf=starts_tf,
-        attempt=zeros,
-        x_start=x_start[:, 0],
-        x_target=x_target,
-        sol=start,
-        has_lu=jnp.zeros(batch, bool),
-        polishing=active,
-        s=jnp.zeros(batch, dtype),
-        step=jnp.full(batch, control.first_step, dtype),
-        running=active,
-        reached=jnp.zeros(batch, bool),
-        failed_step=zeros - 1,
-        failed_status=zeros,
-        trials=zeros,
-        attempt_trials=zeros,
-        iterations=zeros,
-        jacobians=zeros,
-    )
-    n = bvp.n_state
-    n_int = tau.shape[1] - 1
-    n_right = n + bvp.n_params - bvp.n_left
-
-    def tangent(lu, dx):
-        zero = jnp.zeros((n_int, n + bvp.n_params), dx.dtype)
-        dz = staircase.solve(lu, dx, zero, jnp.zeros(n_right, dx.dtype), chunked=solver.chunked_lapack)
-        return dz[:, :n], dz[0, n:]
-
-    def body(c: _WarmState) -> _WarmState:
-        # A polishing trip solves at s = 0 itself; the others step on from the last s.
-        s_try = jnp.where(c.polishing, c.s, jnp.minimum(1.0, c.s + c.step))
-        prev = c.sol
-        dx = c.x_target - c.x_start
-        x_s = c.x_start + s_try[:, None] * dx
-        dy, dp = jax.vmap(tangent)(prev.lu, dx)
-        ds = s_try - c.s
-        # Without a factorisation (polishing, or a start that did not polish) a trial starts
-        # from z itself.
-        y_guess = _where(c.has_lu, prev.y + ds[:, None, None] * dy, prev.y)
-        p_guess = _where(c.has_lu, prev.p + ds[:, None] * dp, prev.p)
-        sol = solver.solve(bvp, prev.tau, y_guess, p_guess, LandingArgs(x_s, p_guess[:, 0]),
-                           lu=prev.lu, lu_valid=c.has_lu, active=c.running)
-        run = c.running
-        polish = run & c.polishing
-        run_step = run & ~c.polishing
-        ok = run & _accepted(sol, control) & (sol.p[:, 0] > 0)
-        step_ok = ok & run_step
-        fast = sol.iterations <= control.fast_iterations
-        step = jnp.where(step_ok & fast, c.step * control.grow, c.step)
-        step = jnp.where(run_step & ~ok, c.step * control.shrink, step)
-        trials = c.attempt_trials + run_step
-        reached = c.reached | (step_ok & (s_try >= 1.0))
-        gave_up = run_step & ~ok & ((step < control.min_step) | (trials >= control.max_trials))
-        gave_up = gave_up | (step_ok & ~reached & (trials >= control.max_trials))
-        out_of_budget = run_step & ~reached & (c.trials + run_step >= c.budget)
-        # A row that gave up starts again from its next start, if it has one and trials left.
-        again = gave_up & (c.attempt + 1 < n_starts) & ~out_of_budget
-        gave_up = gave_up | out_of_budget
-        attempt = jnp.minimum(c.attempt + again, n_starts - 1)
-        take = lambda a: jnp.take_along_axis(a, attempt.reshape((-1,) + (1,) * (a.ndim - 1)), axis=1)[:, 0]
-        restart = eqx.tree_at(lambda s: (s.y, s.p), prev, (take(c.starts_y), take(c.starts_tf)[:, None]))
-        gave_up = gave_up & ~again
-        new_sol = _where(ok, sol, prev)
-        return _WarmState(
-            budget=c.budget,
-            starts_x=c.starts_x,
-            starts_y=c.starts_y,
-            starts_tf=c.starts_tf,
-            attempt=attempt,
-            x_start=_where(again, take(c.starts_x), c.x_start),
-            x_target=c.x_target,
-            # A start that did not polish keeps the given guess (its trials start from it).
-            sol=_where(again, restart, new_sol),
-            # A failed trial's factorisation is at a state that was not reached: keep the old.
-            has_lu=(c.has_lu | ok) & ~again,
-            polishing=(c.polishing & ~polish) | again,
-            s=jnp.where(again, 0.0, jnp.where(step_ok, s_try, c.s)),
-            step=jnp.where(again, control.first_step, step),
-            running=run & ~reached & ~gave_up,
-            reached=reached,
-            failed_step=jnp.where(gave_up, trials - 1, c.failed_step),
-            failed_status=jnp.where(gave_up, sol.status, c.failed_status),
-            trials=c.trials + run_step,
-            attempt_trials=jnp.where(again, 0, trials),
-            iterations=c.iterations + jnp.where(run, sol.iterations, 0),
-            jacobians=c.jacobians + jnp.where(run, sol.jacobians, 0),
-        )
-
-    sizes = compaction_sizes(batch, control.compaction, control.min_compacted_batch)
-    c = compacting_while_loop(lambda c: c.running, body, state, sizes)
+    problem = MarchProblem(solver, bvp)
+    state = control.init(problem, x_start, tau, y, tf, x_target, active, trial_budget)
+    sizes = compaction_sizes(x_start.shape[0], control.compaction, control.min_compacted_batch)
+    c = iterate(control, problem, state, sizes)
     return MarchResult(c.sol, c.reached, c.failed_step, c.failed_status, c.trials, c.iterations,
                        c.jacobians)
+
+
+def _tangent(solver: CollocationSolver, bvp: PontryaginBVP, lu, dx, n_nodes: int):
+    """Return dz/ds = G_z^-1 (dx, 0, ..., 0) for one row: (dy (N, n), dp (n_p,))."""
+    n = bvp.n_state
+    zero = jnp.zeros((n_nodes - 1, n + bvp.n_params), dx.dtype)
+    dz = staircase.solve(lu, dx, zero, jnp.zeros(n + bvp.n_params - bvp.n_left, dx.dtype),
+                         chunked=solver.chunked_lapack)
+    return dz[:, :n], dz[0, n:]
 
 
 def _accepted(sol: BVPSolution, control: WarmMarch) -> Bool[Array, " B"]:

@@ -1,0 +1,251 @@
+"""The batched collocation solver: damped chord Newton, then mesh refinement rounds.
+
+Round 0 solves every active path on its given mesh (`ChordNewton`); each later round re-solves
+the paths whose error estimate is above tol, on a mesh of the same size that equidistributes
+it. The rounds are themselves a batched iteration (init / step / terminate), so one loop over
+rounds runs one Newton body for all of them (compile time), and a round's rows that are not
+pending are done from its start, so that the Newton loop's compaction moves the pending ones
+into a small batch at once.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int, PyTree
+
+from .._iterative import AbstractBatchedIteration, iterate
+from .._status import Status
+from .._tree import where_batch as _where
+from . import _mesh as mesh
+from . import _staircase as staircase
+from ._newton import ChordNewton, NewtonState
+from ._problem import AbstractTwoPointBVP
+from ._solution import BVPSolution
+
+
+class RoundState(eqx.Module):
+    """A batch of Newton results with their strict assessment, between mesh rounds."""
+
+    newton: NewtonState  # its mesh, args and factorisation included
+    status: Int[Array, " B"]
+    errors: Float[Array, "B N-1"]  # RMS residual per interval (NaN without the estimate)
+    error: Float[Array, " B"]
+    newton_res: Float[Array, " B"]
+    bc_res: Float[Array, " B"]
+    iterations: Int[Array, " B"]  # over all rounds
+    jacobians: Int[Array, " B"]
+    rounds: Int[Array, " B"]  # rounds solved
+
+
+class CollocationSolver(AbstractBatchedIteration):
+    """Batched Lobatto IIIA collocation with damped chord Newton and static-shape mesh adaptation.
+
+    **Arguments:**
+    - `tol`: tolerance on the RMS relative residual of the interpolant on every interval (the
+      meaning of solve_bvp's and bvp4c's tolerance).
+    - `bc_tol`: tolerance on the boundary residuals (default: `tol`).
+    - `max_iterations`, `max_jacobians`: Newton budget per mesh.
+    - `max_mesh_refinements`: how many times a path whose error estimate is above `tol` is
+      re-solved on a mesh of the same size that equidistributes the error.
+    - `exact_midpoint_jacobian`: evaluate the RHS Jacobian at interval midpoints (else average).
+    - `adapt_initial_mesh`: before Newton, move the nodes to equidistribute the error estimate
+      of the initial guess. Worth it for warm starts (a guess near a solution has nearly the
+      solution's error profile), so that N nodes go where the error is.
+    - `newton_tol_factor`: Newton stops when the relative midpoint residual is below this times
+      `tol` (solve_bvp uses 0.05).
+    - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
+      step by at least this factor; otherwise it is recomputed.
+    - `estimate_error`: compute the error estimate after Newton. Without it (for intermediate
+      continuation steps, whose solutions are only warm starts) `error` and `rms_residuals` are
+      NaN, no path is TOLERANCE_NOT_MET, and SUCCESS means that Newton converged with the
+      boundary residuals within `bc_tol`; the program is smaller and each solve cheaper.
+    - `compaction`, `min_compacted_batch`: once no more than these fractions of the batch are
+      still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
+      below `min_compacted_batch` are not used): an iteration costs the whole batch, and a
+      Jacobian refresh that one slow path asks for would otherwise be paid by every path.
+    - `chunked_lapack`: run the batched LAPACK calls of the factorisations and solves in
+      sub-batches of a few matrices (`landing_jax.bvp._lapack`), as two or more host devices
+      need: whole-batch calls there can deadlock XLA's CPU backend.
+
+    `solve` is the entry point. `init`, `step` and `terminate` are its mesh rounds, a batched
+    iteration (`landing_jax._iterative`) whose every step runs `newton`, itself one.
+    """
+
+    tol: float = 1e-3
+    bc_tol: float | None = None
+    max_iterations: int = eqx.field(static=True, default=20)
+    max_jacobians: int = eqx.field(static=True, default=8)
+    max_mesh_refinements: int = eqx.field(static=True, default=2)
+    line_search_trials: int = eqx.field(static=True, default=4)
+    exact_midpoint_jacobian: bool = eqx.field(static=True, default=False)
+    adapt_initial_mesh: bool = eqx.field(static=True, default=False)
+    newton_tol_factor: float = 0.05
+    chord_contraction: float = 0.5
+    sigma: float = 0.2
+    backtrack: float = 0.5
+    estimate_error: bool = eqx.field(static=True, default=True)
+    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
+    min_compacted_batch: int = eqx.field(static=True, default=8)
+    chunked_lapack: bool = eqx.field(static=True, default=False)
+
+    @property
+    def newton(self) -> ChordNewton:
+        """The Newton method of every round, with this solver's options."""
+        return ChordNewton(
+            tol=self.tol,
+            bc_tol=self.bc_tol,
+            newton_tol_factor=self.newton_tol_factor,
+            chord_contraction=self.chord_contraction,
+            sigma=self.sigma,
+            backtrack=self.backtrack,
+            max_iterations=self.max_iterations,
+            max_jacobians=self.max_jacobians,
+            line_search_trials=self.line_search_trials,
+            exact_midpoint_jacobian=self.exact_midpoint_jacobian,
+            compaction=self.compaction,
+            min_compacted_batch=self.min_compacted_batch,
+            chunked_lapack=self.chunked_lapack,
+        )
+
+    def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
+        res = self.newton.residual(bvp, tau, y, p, args)
+        errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+            bvp, tau, y, p, args, res.f, res.f_mid, res.interior
+        )
+        new_tau = jax.vmap(mesh.equidistribute)(tau, errors)
+        new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(tau, y, res.f, new_tau)
+        ok = jnp.all(jnp.isfinite(new_y), axis=(1, 2)) & jnp.all(jnp.isfinite(new_tau), axis=1)
+        return _where(ok, new_tau, tau), _where(ok, new_y, y)
+
+    # ---- the public entry point -------------------------------------------------------------
+    def solve(
+        self,
+        bvp: AbstractTwoPointBVP,
+        tau: Float[Array, "B N"],
+        y: Float[Array, "B N n"],
+        p: Float[Array, "B n_p"],
+        args: PyTree,
+        lu: staircase.StaircaseLU | None = None,
+        lu_valid: Bool[Array, " B"] | None = None,
+        active: Bool[Array, " B"] | None = None,
+    ) -> BVPSolution:
+        """Solve B BVPs from the initial guesses (tau, y, p); `args` leaves have a leading B axis.
+
+        `lu` optionally gives a factorised Newton matrix per path (from a previous solve on the
+        same meshes, e.g. the previous homotopy step) to start chord iterations with; `lu_valid`
+        (default all True) says which paths' `lu` to trust, the others compute a fresh one.
+        Paths with `active` False are not solved (returned as given, status MAX_ITERATIONS with
+        0 iterations), so that dead paths of a continuation cost nothing.
+        Returns a `BVPSolution` with a status per path.
+        """
+        batch = y.shape[0]
+        self._check(bvp, tau, y, p)
+        if self.adapt_initial_mesh:
+            if lu is not None:
+                raise ValueError("adapt_initial_mesh moves the mesh, so a given `lu` would not match it")
+            tau, y = self._adapt_mesh_to_guess(bvp, tau, y, p, args)
+        if lu is None:
+            shapes = jax.eval_shape(
+                lambda: self.newton.factor(bvp, tau, y, p, args, self.newton.residual(bvp, tau, y, p, args))
+            )
+            lu = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+            refresh = jnp.ones(batch, bool)
+        else:
+            refresh = jnp.zeros(batch, bool) if lu_valid is None else ~lu_valid
+        active = jnp.ones(batch, bool) if active is None else active
+
+        c = self.init(bvp, tau, y, p, args, active, lu, refresh)
+        # Without refinement rounds one round is all, and no loop is traced for it.
+        c = iterate(self, bvp, c) if self.max_mesh_refinements > 0 else self.step(bvp, c)
+        sol = c.newton
+        return BVPSolution(
+            tau=sol.tau,
+            y=sol.y,
+            p=sol.p,
+            f=sol.res.f,
+            status=c.status,
+            iterations=c.iterations,
+            jacobians=c.jacobians,
+            mesh_refinements=jnp.maximum(c.rounds - 1, 0),
+            error=c.error,
+            rms_residuals=c.errors,
+            bc_residual=c.bc_res,
+            newton_residual=c.newton_res,
+            lu=sol.lu,
+        )
+
+    def _check(self, bvp, tau, y, p):
+        """Raise ValueError for inconsistent shapes or options."""
+        batch, n_nodes, n = y.shape
+        if n != bvp.n_state or p.shape != (batch, bvp.n_params) or tau.shape != (batch, n_nodes):
+            raise ValueError(
+                f"shape mismatch: tau {tau.shape}, y {y.shape}, p {p.shape} for a BVP with "
+                f"n_state={bvp.n_state}, n_params={bvp.n_params}"
+            )
+        if n_nodes < 3:
+            raise ValueError("the mesh needs at least 3 nodes")
+        if self.max_mesh_refinements > 0 and not self.estimate_error:
+            raise ValueError("mesh refinement needs the error estimate (estimate_error=True)")
+
+    def _assess(self, bvp, state: NewtonState, iterations, jacobians, rounds) -> RoundState:
+        """Return the Newton result `state` with its strict per-path status (NONFINITE,
+        TOLERANCE_NOT_MET, MAX_ITERATIONS or Newton's), error estimate and residuals, and the
+        given counts."""
+        tau = state.tau
+        newton_res, bc_res, converged, finite = self.newton.converged(bvp, tau, state.res)
+        finite = finite & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
+        if self.estimate_error:
+            errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
+                bvp, tau, state.y, state.p, state.args, state.res.f, state.res.f_mid, state.res.interior
+            )
+            error = jnp.max(errors, axis=-1)
+            finite = finite & jnp.isfinite(error)
+            too_coarse = error > self.tol
+        else:
+            errors = jnp.full(tau.shape[:1] + (tau.shape[1] - 1,), jnp.nan, tau.dtype)
+            error = errors[:, 0]
+            too_coarse = jnp.zeros_like(finite)
+        status = jnp.where(converged & ~finite, Status.NONFINITE, state.status)
+        status = jnp.where(converged & finite & too_coarse, Status.TOLERANCE_NOT_MET, status)
+        status = jnp.where(~converged & (status == Status.SUCCESS), Status.MAX_ITERATIONS, status)
+        return RoundState(newton=state, status=status, errors=errors, error=error,
+                          newton_res=newton_res, bc_res=bc_res, iterations=iterations,
+                          jacobians=jacobians, rounds=rounds)
+
+    # ---- mesh rounds as init / step / terminate ---------------------------------------------
+    def init(self, bvp: AbstractTwoPointBVP, tau, y, p, args, active, lu, refresh) -> RoundState:
+        """The guesses before round 0: the active paths pending (status TOLERANCE_NOT_MET, round
+        0), the others MAX_ITERATIONS with 0 iterations."""
+        batch = y.shape[0]
+        res = self.newton.residual(bvp, tau, y, p, args)
+        zeros = jnp.zeros(batch, jnp.int32)
+        step = jnp.zeros(y.shape[:2] + (bvp.n_state + bvp.n_params,), y.dtype)
+        status = jnp.where(active, Status.TOLERANCE_NOT_MET, Status.MAX_ITERATIONS).astype(jnp.int32)
+        state = NewtonState(tau, args, y, p, res, lu, step, jnp.zeros(batch, y.dtype), refresh, ~active,
+                            status, zeros, zeros)
+        c = self._assess(bvp, state, zeros, zeros, zeros)
+        return eqx.tree_at(lambda c: c.status, c, status)
+
+    def terminate(self, bvp: AbstractTwoPointBVP, c: RoundState) -> Bool[Array, " B"]:
+        """Every path is pending in round 0; after it, those whose error estimate is above tol,
+        for at most `max_mesh_refinements` more rounds."""
+        return ~((c.status == Status.TOLERANCE_NOT_MET) & (c.rounds <= self.max_mesh_refinements))
+
+    def step(self, bvp: AbstractTwoPointBVP, c: RoundState) -> RoundState:
+        """One round: Newton on the pending paths, from their guess in round 0 and after that
+        on a mesh of the same size that equidistributes their error estimate."""
+        pending = ~self.terminate(bvp, c)
+        old = c.newton
+        tau, y, refresh = old.tau, old.y, old.refresh
+        if self.max_mesh_refinements > 0:
+            new_tau = jax.vmap(mesh.equidistribute)(old.tau, c.errors)
+            new_y = jax.vmap(lambda t, y, f, s: mesh.hermite_evaluate(t, y, f, s)[0])(
+                old.tau, old.y, old.res.f, new_tau
+            )
+            move = pending & (c.rounds > 0)
+            tau, y = _where(move, new_tau, tau), _where(move, new_y, y)
+            refresh = refresh | move  # a new mesh needs a new Jacobian
+        state = self.newton.run(bvp, tau, y, old.p, old.args, pending, old.lu, refresh)
+        update = self._assess(bvp, state, c.iterations + state.iterations,
+                              c.jacobians + state.jacobians, c.rounds + 1)
+        return _where(pending, update, c)
