@@ -89,10 +89,11 @@ def batched_solve(solver, bvp, inputs, devices):
     return solve, jax.device_put(inputs, NamedSharding(mesh, spec))
 
 
-def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False):
+def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False, batch_chunk="auto"):
     pick, inputs = problem_batch(x0, tf, tau_ref, y_ref, batch, n_nodes)
     bvp = PontryaginBVP(Quadrotor(), free_time=False)
-    solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack)
+    solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack,
+                               batch_chunk=batch_chunk)
     solve, inputs = batched_solve(solver, bvp, inputs, jax.devices())
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(*inputs))
@@ -122,13 +123,17 @@ def main(argv=None):
                         help="problems scipy solves (default: all of them)")
     parser.add_argument("--chunked-lapack", action="store_true",
                         help="LAPACK calls in sub-batches (CollocationSolver(chunked_lapack=True))")
+    parser.add_argument("--batch-chunk", default="auto",
+                        help="CollocationSolver(batch_chunk=): rows per chunk, 'none' or 'auto'")
     args = parser.parse_args(argv)
+    chunk = {"auto": "auto", "none": None}.get(args.batch_chunk.lower(), None)
+    chunk = int(args.batch_chunk) if args.batch_chunk.isdigit() else chunk
 
     x0, tf, tau_ref, y_ref = load_problems()
     count = x0.shape[0] if args.scipy_count is None else min(args.scipy_count, x0.shape[0])
     scipy_results, scipy_s = run_scipy(x0, tf, tau_ref, y_ref, args.tol, count)
     sol, pick, compile_s, ours_s = run_landing_jax(
-        x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats, args.chunked_lapack
+        x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats, args.chunked_lapack, chunk
     )
 
     grid = np.linspace(0.0, 1.0, 201)
@@ -141,6 +146,7 @@ def main(argv=None):
     out = {
         "devices": jax.device_count(),
         "chunked_lapack": args.chunked_lapack,
+        "batch_chunk": args.batch_chunk,
         "batch": args.batch,
         "nodes": args.nodes,
         "tol": args.tol,

@@ -74,6 +74,21 @@ def test_refinement_rounds_resolve_only_the_paths_above_tol():
     np.testing.assert_allclose(np.asarray(refined.tau[2]), np.asarray(alone.tau[0]), rtol=0, atol=1e-12)
 
 
+def test_the_answers_do_not_depend_on_the_batch_chunk():
+    """The per-path pieces in chunks of 2 rows (5 rows: two chunks and a padded one) or of the
+    whole batch: the same statuses, iterations and solutions; a bad chunk size is refused."""
+    x0 = np.array([[1.5, -0.8], [0.05, 0.02], [3.0, 2.0], [np.nan, 0.0], [-2.0, 1.0]])
+    whole = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, batch_chunk=None))
+    chunked = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, batch_chunk=2))
+    for name in ("status", "iterations", "jacobians", "mesh_refinements"):
+        np.testing.assert_array_equal(np.asarray(getattr(chunked, name)), np.asarray(getattr(whole, name)))
+    assert int(whole.status[3]) == Status.NONFINITE and np.asarray(whole.mesh_refinements).max() == 1
+    ok = np.isfinite(x0[:, 0])
+    np.testing.assert_allclose(np.asarray(chunked.y)[ok], np.asarray(whole.y)[ok], rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="batch chunk"):
+        _lq_fixed(11, x0, 2.0, CollocationSolver(batch_chunk=0))
+
+
 def test_fixed_time_solution_and_cost_match_the_closed_form():
     """At tol 1e-6 on 41 nodes the whole interpolant and the cost are within 1e-6 of exact."""
     model = lq_problem()

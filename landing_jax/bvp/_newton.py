@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
+from .._chunked import chunked_vmap
 from .._compaction import compaction_sizes
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
@@ -68,6 +69,7 @@ class ChordNewton(AbstractBatchedIteration):
     compaction: tuple[float, ...] = eqx.field(static=True)
     min_compacted_batch: int = eqx.field(static=True)
     chunked_lapack: bool = eqx.field(static=True)
+    batch_chunk: int | None = eqx.field(static=True, default=None)
 
     # ---- per-path pieces, vmapped over the batch -----------------------------------------
     def residual(self, bvp: AbstractTwoPointBVP, tau, y, p, args) -> colloc.Residual:
@@ -81,7 +83,7 @@ class ChordNewton(AbstractBatchedIteration):
             blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
             return staircase.factor(blocks, self.chunked_lapack)
 
-        return jax.vmap(one)(tau, y, p, args, res)
+        return chunked_vmap(one, self.batch_chunk)(tau, y, p, args, res)
 
     def substitute(self, bvp: AbstractTwoPointBVP, lu, res) -> Float[Array, "B N m"]:
         """Return J^-1 r for every row."""
@@ -89,7 +91,7 @@ class ChordNewton(AbstractBatchedIteration):
         def one(lu, res):
             return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params), chunked=self.chunked_lapack)
 
-        return jax.vmap(one)(lu, res)
+        return chunked_vmap(one, self.batch_chunk)(lu, res)
 
     def converged(self, bvp: AbstractTwoPointBVP, tau, res):
         """Return (newton_residual, bc_residual, converged, finite), each (B,)."""
@@ -161,11 +163,22 @@ class ChordNewton(AbstractBatchedIteration):
     # ---- the pieces of a step ------------------------------------------------------------
     def _refresh_jacobian(self, bvp, s: NewtonState) -> NewtonState:
         need = ~s.done & s.refresh
-        new_lu = self.factor(bvp, s.tau, s.y, s.p, s.args, s.res)
-        ratio = jax.vmap(lambda lu: lu.min_pivot_ratio())(new_lu)
-        singular = need & ~(ratio > 10 * jnp.finfo(s.y.dtype).eps)
-        lu = _where(need, new_lu, s.lu)
-        step = _where(need, self.substitute(bvp, lu, s.res), s.step)
+        eps = jnp.finfo(s.y.dtype).eps
+
+        # Per row and inside its chunk, so that the factors are selected and used while they
+        # are in cache: a separate whole-batch select of them costs as much as a memory pass.
+        def one(need, old, tau, y, p, args, res, step):
+            blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
+            new = staircase.factor(blocks, self.chunked_lapack)
+            singular = need & ~(new.min_pivot_ratio() > 10 * eps)
+            lu = jax.tree_util.tree_map(lambda a, b: jnp.where(need, a, b), new, old)
+            rhs = colloc.residual_vector(res, bvp.n_params)
+            step = jnp.where(need, staircase.solve(lu, *rhs, chunked=self.chunked_lapack), step)
+            return lu, step, singular
+
+        lu, step, singular = chunked_vmap(one, self.batch_chunk)(
+            need, s.lu, s.tau, s.y, s.p, s.args, s.res, s.step
+        )
         return eqx.tree_at(
             lambda s: (s.lu, s.step, s.cost, s.jacobians, s.done, s.status),
             s,

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
+from .._chunked import default_chunk
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
 from .._tree import where_batch as _where
@@ -66,6 +67,11 @@ class CollocationSolver(AbstractBatchedIteration):
     - `chunked_lapack`: run the batched LAPACK calls of the factorisations and solves in
       sub-batches of a few matrices (`landing_jax.bvp._lapack`), as two or more host devices
       need: whole-batch calls there can deadlock XLA's CPU backend.
+    - `batch_chunk`: the Jacobians, factorisations and substitutions run as a loop over chunks
+      of this many paths, vmapped within a chunk (`landing_jax._chunked`: on CPU the
+      intermediates of a whole-batch vmap do not fit in cache); None vmaps the whole batch;
+      "auto" (the default) is 4 on CPU and None on other backends. The answers do not depend
+      on it.
 
     `solve` is the entry point. `init`, `step` and `terminate` are its mesh rounds, a batched
     iteration (`landing_jax._iterative`) whose every step runs `newton`, itself one.
@@ -87,6 +93,7 @@ class CollocationSolver(AbstractBatchedIteration):
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
     min_compacted_batch: int = eqx.field(static=True, default=8)
     chunked_lapack: bool = eqx.field(static=True, default=False)
+    batch_chunk: int | None | str = eqx.field(static=True, default="auto")
 
     @property
     def newton(self) -> ChordNewton:
@@ -105,6 +112,7 @@ class CollocationSolver(AbstractBatchedIteration):
             compaction=self.compaction,
             min_compacted_batch=self.min_compacted_batch,
             chunked_lapack=self.chunked_lapack,
+            batch_chunk=default_chunk(self.batch_chunk),
         )
 
     def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
@@ -248,4 +256,9 @@ class CollocationSolver(AbstractBatchedIteration):
         state = self.newton.run(bvp, tau, y, old.p, old.args, pending, old.lu, refresh)
         update = self._assess(bvp, state, c.iterations + state.iterations,
                               c.jacobians + state.jacobians, c.rounds + 1)
-        return _where(pending, update, c)
+        # Newton leaves the factors of the rows that are not pending as they were (they are done
+        # from its start), so they are taken from `update` as they are: a per-row select of
+        # them would cost a pass over megabytes per path.
+        without_lu = lambda r: eqx.tree_at(lambda r: r.newton.lu, r, None)
+        merged = _where(pending, without_lu(update), without_lu(c))
+        return eqx.tree_at(lambda r: r.newton.lu, merged, update.newton.lu, is_leaf=lambda x: x is None)

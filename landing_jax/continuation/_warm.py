@@ -28,10 +28,10 @@ landing from x_s.
 """
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from .._chunked import chunked_vmap
 from .._compaction import compaction_sizes
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
@@ -139,7 +139,8 @@ class WarmMarch(AbstractBatchedIteration):
         prev = c.sol
         dx = c.x_target - c.x_start
         x_s = c.x_start + s_try[:, None] * dx
-        dy, dp = jax.vmap(lambda lu, dx: _tangent(solver, bvp, lu, dx, prev.tau.shape[1]))(prev.lu, dx)
+        tangent = lambda lu, dx: _tangent(solver, bvp, lu, dx, prev.tau.shape[1])
+        dy, dp = chunked_vmap(tangent, solver.newton.batch_chunk)(prev.lu, dx)
         ds = s_try - c.s
         # Without a factorisation (polishing, or a start that did not polish) a trial starts
         # from z itself.

@@ -112,6 +112,9 @@ class LandingPipeline(eqx.Module):
     - `chunked_lapack`: the solvers' batched LAPACK calls run in sub-batches of a few
       matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
       with whole-batch calls their programs can deadlock in XLA's CPU backend.
+    - `batch_chunk`: `CollocationSolver(batch_chunk=)` of every solver: rows per chunk of
+      their Jacobians, factorisations and substitutions ("auto": 4 on CPU, the whole batch on
+      other backends).
     """
 
     model: Quadrotor
@@ -142,6 +145,12 @@ class LandingPipeline(eqx.Module):
     warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
     chunked_lapack: bool = eqx.field(static=True, default=False)
+    batch_chunk: int | None | str = eqx.field(static=True, default="auto")
+
+    @property
+    def _solver_options(self) -> dict:
+        """The options that every solver of the pipeline shares."""
+        return dict(chunked_lapack=self.chunked_lapack, batch_chunk=self.batch_chunk)
 
     def __check_init__(self):
         if self.yaw_wrap not in ("none", "predictor", "all"):
@@ -226,7 +235,7 @@ class LandingPipeline(eqx.Module):
         cand_x0_d = jnp.tile(safe_x0_d, (n_cand, 1))
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
-                                         chunked_lapack=self.chunked_lapack)
+                                         **self._solver_options)
 
         if self.schedule == "adaptive":
             march = adaptive_march(march_solver, fixed, march_x0, cand_tf, self.n_nodes,
@@ -273,7 +282,7 @@ class LandingPipeline(eqx.Module):
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
                                          max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32,
-                                         chunked_lapack=self.chunked_lapack)
+                                         **self._solver_options)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
                            cand_x0, self.warm_control, active=cand_valid,
@@ -290,7 +299,7 @@ class LandingPipeline(eqx.Module):
         final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol,
                                          max_mesh_refinements=self.warm_mesh_refinements,
                                          adapt_initial_mesh=True, min_compacted_batch=32,
-                                         chunked_lapack=self.chunked_lapack)
+                                         **self._solver_options)
         return self._finish(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
                             jnp.tile(safe_x0_d, (k, 1)), cand_valid, march.iterations,
                             march.steps, fast_path=True, final_solver=final_solver,
@@ -309,7 +318,7 @@ class LandingPipeline(eqx.Module):
         free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
         free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
         if final_solver is None:
-            final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, chunked_lapack=self.chunked_lapack)
+            final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, **self._solver_options)
         if refine_fraction is None:
             refine_fraction = self.refine_fraction
         guess_p = cand_tf[:, None] if guess.p.shape[1] == 0 else guess.p
