@@ -89,7 +89,7 @@ def batched_solve(solver, bvp, inputs, devices):
     return solve, jax.device_put(inputs, NamedSharding(mesh, spec))
 
 
-def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False, batch_chunk="auto"):
+def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False, batch_chunk=None):
     pick, inputs = problem_batch(x0, tf, tau_ref, y_ref, batch, n_nodes)
     bvp = PontryaginBVP(Quadrotor(), free_time=False)
     solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack,
@@ -123,7 +123,7 @@ def main(argv=None):
                         help="problems scipy solves (default: all of them)")
     parser.add_argument("--chunked-lapack", action="store_true",
                         help="LAPACK calls in sub-batches (CollocationSolver(chunked_lapack=True))")
-    parser.add_argument("--batch-chunk", default="auto",
+    parser.add_argument("--batch-chunk", default="none",
                         help="CollocationSolver(batch_chunk=): rows per chunk, 'none' or 'auto'")
     args = parser.parse_args(argv)
     chunk = {"auto": "auto", "none": None}.get(args.batch_chunk.lower(), None)

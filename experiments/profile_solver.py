@@ -3,8 +3,11 @@
     python experiments/profile_solver.py 256 101     # batch, mesh nodes
 
 Problems as in bench_solver.py. Prints ms per path for the residual, the Jacobian blocks (exact
-and averaged midpoints), the staircase factorisation, one chord solve, and whole solves with
-several solver options (with their mean iterations, factorisations and success).
+and averaged midpoints), the staircase factorisation, one chord solve (each vmapped over the
+whole batch), then the solver's own pieces (Jacobian blocks with averaged midpoints and their
+factorisation in one, and one substitution) with the whole batch vmapped and in chunks of 4 rows
+(`batch_chunk`), and whole solves with several solver options (with their mean iterations,
+factorisations and success).
 """
 import sys
 import time
@@ -64,6 +67,11 @@ z_b = timeit("solve_batch", lambda lu, r: st.solve_batch(lu, *jax.vmap(lambda rr
              blu, res)
 print(f"   solve_batch - solve: max abs {float(jnp.max(jnp.abs(z_b - z))):.2e}, "
       f"max |z| {float(jnp.max(jnp.abs(z))):.2e}")
+for chunk in (None, 4):
+    newton = CollocationSolver(batch_chunk=chunk).newton
+    lu_c = timeit(f"solver's jacobian avg + factor, batch_chunk={chunk}",
+                  lambda tau, y, p, a, r: newton.factor(bvp, tau, y, p, a, r), tau, y, p, args, res)
+    timeit(f"solver's substitution, batch_chunk={chunk}", lambda lu, r: newton.substitute(bvp, lu, r), lu_c, res)
 for kw in [dict(max_mesh_refinements=0), dict(max_mesh_refinements=0, adapt_initial_mesh=True),
            dict(adapt_initial_mesh=True), dict(adapt_initial_mesh=True, exact_midpoint_jacobian=False)]:
     s = CollocationSolver(tol=1e-3, **kw)

@@ -108,9 +108,9 @@ def _lapack_batches(hlo_text: str) -> list[int]:
 @pytest.mark.parametrize("stage", ["warm_call", "__call__"])
 def test_a_pipeline_for_several_devices_makes_only_small_lapack_calls(stage):
     """The fast path's and the fallback's programs with `chunked_lapack` (as `solve` builds them
-    for several devices), or with the default batch chunk on CPU: every LAPACK call of the
-    lowered program holds at most CHUNK matrices, while a program that vmaps whole batches
-    (`batch_chunk=None`) makes calls of the whole batch."""
+    for several devices), or with their solvers' pieces in chunks of CHUNK rows: every LAPACK
+    call of the lowered program holds at most CHUNK matrices, while the default program's calls
+    hold whole batches."""
     pipeline = default_pipeline()
     batch = 8
     x0 = jnp.asarray(sample_initial_states(jax.random.key(0), batch))
@@ -121,9 +121,8 @@ def test_a_pipeline_for_several_devices_makes_only_small_lapack_calls(stage):
             return eqx.filter_jit(lambda p, x, t, b: p.warm_call(x, t, b)).lower(p, x0, turn, budget).as_text()
         return eqx.filter_jit(lambda p, x: p(x)).lower(p, x0).as_text()
 
-    whole = dataclasses.replace(pipeline, batch_chunk=None)
-    chunked = _lapack_batches(lowered(dataclasses.replace(whole, chunked_lapack=True)))
+    chunked = _lapack_batches(lowered(dataclasses.replace(pipeline, chunked_lapack=True)))
     assert chunked and max(chunked) <= CHUNK
-    default = _lapack_batches(lowered(pipeline))
-    assert default and max(default) <= CHUNK
-    assert max(_lapack_batches(lowered(whole))) >= batch
+    rows = _lapack_batches(lowered(dataclasses.replace(pipeline, batch_chunk=CHUNK)))
+    assert rows and max(rows) <= CHUNK
+    assert max(_lapack_batches(lowered(pipeline))) >= batch

@@ -69,9 +69,9 @@ class CollocationSolver(AbstractBatchedIteration):
       need: whole-batch calls there can deadlock XLA's CPU backend.
     - `batch_chunk`: the Jacobians, factorisations and substitutions run as a loop over chunks
       of this many paths, vmapped within a chunk (`landing_jax._chunked`: on CPU the
-      intermediates of a whole-batch vmap do not fit in cache); None vmaps the whole batch;
-      "auto" (the default) is 4 on CPU and None on other backends. The answers do not depend
-      on it.
+      intermediates of a whole-batch vmap of a large batch on a fine mesh do not fit in
+      cache); None (the default) vmaps the whole batch; "auto" is 4 on CPU and None on other
+      backends. The answers do not depend on it; which is faster does (docs/results.md).
 
     `solve` is the entry point. `init`, `step` and `terminate` are its mesh rounds, a batched
     iteration (`landing_jax._iterative`) whose every step runs `newton`, itself one.
@@ -93,7 +93,7 @@ class CollocationSolver(AbstractBatchedIteration):
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
     min_compacted_batch: int = eqx.field(static=True, default=8)
     chunked_lapack: bool = eqx.field(static=True, default=False)
-    batch_chunk: int | None | str = eqx.field(static=True, default="auto")
+    batch_chunk: int | None | str = eqx.field(static=True, default=None)
 
     @property
     def newton(self) -> ChordNewton:

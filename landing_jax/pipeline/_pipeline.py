@@ -113,8 +113,8 @@ class LandingPipeline(eqx.Module):
       matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
       with whole-batch calls their programs can deadlock in XLA's CPU backend.
     - `batch_chunk`: `CollocationSolver(batch_chunk=)` of every solver: rows per chunk of
-      their Jacobians, factorisations and substitutions ("auto": 4 on CPU, the whole batch on
-      other backends).
+      their Jacobians, factorisations and substitutions (None, the default: whole batches;
+      "auto": 4 on CPU).
     """
 
     model: Quadrotor
@@ -145,7 +145,7 @@ class LandingPipeline(eqx.Module):
     warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
     chunked_lapack: bool = eqx.field(static=True, default=False)
-    batch_chunk: int | None | str = eqx.field(static=True, default="auto")
+    batch_chunk: int | None | str = eqx.field(static=True, default=None)
 
     @property
     def _solver_options(self) -> dict:
