@@ -137,14 +137,23 @@ class CollocationSolver(AbstractBatchedIteration):
         lu_valid: Bool[Array, " B"] | None = None,
         active: Bool[Array, " B"] | None = None,
     ) -> BVPSolution:
-        """Solve B BVPs from the initial guesses (tau, y, p); `args` leaves have a leading B axis.
+        """Solve B BVPs from their initial guesses.
 
-        `lu` optionally gives a factorised Newton matrix per path (from a previous solve on the
-        same meshes, e.g. the previous homotopy step) to start chord iterations with; `lu_valid`
-        (default all True) says which paths' `lu` to trust, the others compute a fresh one.
-        Paths with `active` False are not solved (returned as given, status MAX_ITERATIONS with
-        0 iterations), so that dead paths of a continuation cost nothing.
-        Returns a `BVPSolution` with a status per path.
+        **Arguments:**
+        - `bvp`: the problem, the same for every path.
+        - `tau`, `y`, `p`: each path's mesh, and the guesses of the solution on it and of the
+          parameters.
+        - `args`: per-path data of the problem, leaves with a leading B axis.
+        - `lu`: optionally a factorised Newton matrix per path (from a previous solve on the
+          same meshes, e.g. the previous homotopy step) to start chord iterations with.
+        - `lu_valid`: (B,) which paths' `lu` to trust (default all); the others compute a fresh
+          one.
+        - `active`: (B,) the paths to solve (default all). The others are returned as given,
+          with status MAX_ITERATIONS and 0 iterations, so that dead paths of a continuation
+          cost nothing.
+
+        **Returns:**
+        A `BVPSolution` with a strict status per path.
         """
         batch = y.shape[0]
         self._check(bvp, tau, y, p)
