@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import jax
 
@@ -21,12 +22,11 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_solver import parse_batch_chunk  # noqa: E402
+
 import landing_jax  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
-
-
-def _chunk(text: str):
-    return None if text == "none" else int(text)
 
 
 def main(argv=None):
@@ -37,7 +37,7 @@ def main(argv=None):
     parser.add_argument("--chunks", default="none,4", help="comma-separated batch_chunk values")
     args = parser.parse_args(argv)
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.batch))
-    chunks = [_chunk(c) for c in args.chunks.split(",")]
+    chunks = [parse_batch_chunk(c) for c in args.chunks.split(",")]
     compile_s, best, sols = {}, {}, {}
     for c in chunks:
         t0 = time.perf_counter()

@@ -113,6 +113,15 @@ def run_scipy(x0, tf, tau_ref, y_ref, tol, count):
     return results, time.perf_counter() - t0
 
 
+def parse_batch_chunk(text: str):
+    """`CollocationSolver(batch_chunk=)` from its command-line spelling: 'none', 'auto' or rows."""
+    if text.lower() in ("none", "auto"):
+        return None if text.lower() == "none" else "auto"
+    if not text.isdigit():
+        raise SystemExit(f"--batch-chunk: 'none', 'auto' or a number of rows, not {text!r}")
+    return int(text)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--batch", type=int, default=256, help="landing_jax batch size")
@@ -126,8 +135,7 @@ def main(argv=None):
     parser.add_argument("--batch-chunk", default="none",
                         help="CollocationSolver(batch_chunk=): rows per chunk, 'none' or 'auto'")
     args = parser.parse_args(argv)
-    chunk = {"auto": "auto", "none": None}.get(args.batch_chunk.lower(), None)
-    chunk = int(args.batch_chunk) if args.batch_chunk.isdigit() else chunk
+    chunk = parse_batch_chunk(args.batch_chunk)
 
     x0, tf, tau_ref, y_ref = load_problems()
     count = x0.shape[0] if args.scipy_count is None else min(args.scipy_count, x0.shape[0])

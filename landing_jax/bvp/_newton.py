@@ -78,20 +78,20 @@ class ChordNewton(AbstractBatchedIteration):
 
     def factor(self, bvp: AbstractTwoPointBVP, tau, y, p, args, res) -> staircase.StaircaseLU:
         """Return the factorised Newton matrices of the batch."""
-
-        def one(tau, y, p, args, res):
-            blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
-            return staircase.factor(blocks, self.chunked_lapack)
-
+        one = lambda *row: self._factor_row(bvp, *row)
         return chunked_vmap(one, self.batch_chunk)(tau, y, p, args, res)
 
     def substitute(self, bvp: AbstractTwoPointBVP, lu, res) -> Float[Array, "B N m"]:
         """Return J^-1 r for every row."""
-
-        def one(lu, res):
-            return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params), chunked=self.chunked_lapack)
-
+        one = lambda lu, res: self._substitute_row(bvp, lu, res)
         return chunked_vmap(one, self.batch_chunk)(lu, res)
+
+    def _factor_row(self, bvp, tau, y, p, args, res) -> staircase.StaircaseLU:
+        blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
+        return staircase.factor(blocks, self.chunked_lapack)
+
+    def _substitute_row(self, bvp, lu, res):
+        return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params), chunked=self.chunked_lapack)
 
     def converged(self, bvp: AbstractTwoPointBVP, tau, res):
         """Return (newton_residual, bc_residual, converged, finite), each (B,)."""
@@ -168,12 +168,10 @@ class ChordNewton(AbstractBatchedIteration):
         # Per row and inside its chunk, so that the factors are selected and used while they
         # are in cache: a separate whole-batch select of them costs as much as a memory pass.
         def one(need, old, tau, y, p, args, res, step):
-            blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
-            new = staircase.factor(blocks, self.chunked_lapack)
+            new = self._factor_row(bvp, tau, y, p, args, res)
             singular = need & ~(new.min_pivot_ratio() > 10 * eps)
             lu = jax.tree_util.tree_map(lambda a, b: jnp.where(need, a, b), new, old)
-            rhs = colloc.residual_vector(res, bvp.n_params)
-            step = jnp.where(need, staircase.solve(lu, *rhs, chunked=self.chunked_lapack), step)
+            step = jnp.where(need, self._substitute_row(bvp, lu, res), step)
             return lu, step, singular
 
         lu, step, singular = chunked_vmap(one, self.batch_chunk)(

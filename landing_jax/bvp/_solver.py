@@ -8,6 +8,8 @@ pending are done from its start, so that the Newton loop's compaction moves the 
 into a small batch at once.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -98,22 +100,8 @@ class CollocationSolver(AbstractBatchedIteration):
     @property
     def newton(self) -> ChordNewton:
         """The Newton method of every round, with this solver's options."""
-        return ChordNewton(
-            tol=self.tol,
-            bc_tol=self.bc_tol,
-            newton_tol_factor=self.newton_tol_factor,
-            chord_contraction=self.chord_contraction,
-            sigma=self.sigma,
-            backtrack=self.backtrack,
-            max_iterations=self.max_iterations,
-            max_jacobians=self.max_jacobians,
-            line_search_trials=self.line_search_trials,
-            exact_midpoint_jacobian=self.exact_midpoint_jacobian,
-            compaction=self.compaction,
-            min_compacted_batch=self.min_compacted_batch,
-            chunked_lapack=self.chunked_lapack,
-            batch_chunk=default_chunk(self.batch_chunk),
-        )
+        options = {f.name: getattr(self, f.name) for f in dataclasses.fields(ChordNewton)}
+        return ChordNewton(**{**options, "batch_chunk": default_chunk(self.batch_chunk)})
 
     def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
         res = self.newton.residual(bvp, tau, y, p, args)
