@@ -279,3 +279,20 @@ def test_turning_earth_axes_about_the_vertical_maps_extremals_to_extremals(quadr
     x_w, lam_w = model.rotated_about_vertical(x, lam, jnp.full(N_POINTS, 2 * jnp.pi))
     np.testing.assert_array_equal(np.asarray(x_w), np.asarray(x.at[:, 8].add(2 * jnp.pi)))
     np.testing.assert_array_equal(np.asarray(lam_w), np.asarray(lam))
+
+
+class _QuadrotorGeneralTerminalSet(Quadrotor):
+    """The quadrotor with its affine terminal constraint treated as a general one."""
+
+    linear_terminal_constraint = False
+
+
+def test_the_affine_terminal_set_shortcut_equals_the_projected_null_basis(quadrotor_pmp, rng):
+    """`linear_terminal_constraint` skips the projection of N0 onto the null space of dg/dx;
+    for the quadrotor's affine g the general formula gives the same terminal conditions."""
+    general = PontryaginSystem(_QuadrotorGeneralTerminalSet())
+    y = _points(quadrotor_pmp, rng)
+    x, lam = _split(quadrotor_pmp, jnp.asarray(y))
+    short = np.asarray(jax.vmap(quadrotor_pmp.terminal_conditions)(x, lam))
+    projected = np.asarray(jax.vmap(general.terminal_conditions)(x, lam))
+    np.testing.assert_array_equal(short, projected)

@@ -6,6 +6,8 @@ tau_z): total thrust and body torques. The model is singular at |theta| = pi/2 (
 kinematics K(eta) has tan(theta) and sec(theta)).
 """
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -79,6 +81,7 @@ class Quadrotor(AbstractOptimalControlProblem):
     n_control: int = eqx.field(static=True, default=4)
     n_terminal: int = eqx.field(static=True, default=11)
     control_affine_quadratic: bool = eqx.field(static=True, default=True)
+    linear_terminal_constraint: ClassVar[bool] = True  # g selects components of x
 
     def __init__(
         self,

@@ -69,8 +69,10 @@ class PontryaginSystem(eqx.Module):
         u_ref = self.ocp.reference_control(x)
         grad_u = jax.grad(self.hamiltonian, argnums=2)
         if self.ocp.control_affine_quadratic:
-            # H is quadratic in u: one Newton step from any point is exact.
-            hess_u = jax.hessian(self.hamiltonian, argnums=2)(x, lam, u_ref)
+            # H is quadratic in u: one Newton step from any point is exact. f is affine in u, so
+            # H_uu = L_uu: the Hessian of the running cost alone, not of H through f (the same
+            # numbers, and a several times smaller program at every call site).
+            hess_u = jax.hessian(self.ocp.running_cost, argnums=1)(x, u_ref)
             return u_ref - spd_solve(hess_u, grad_u(x, lam, u_ref))
         solver = optx.Newton(rtol=self.newton_control_tol, atol=self.newton_control_tol)
         sol = optx.root_find(lambda u, _: grad_u(x, lam, u), solver, u_ref, throw=False)
@@ -122,10 +124,13 @@ class PontryaginSystem(eqx.Module):
         """Return N(x)^T lambda, shape (n - k,): zero iff lambda = (dg/dx)^T alpha for some alpha.
 
         N(x) = P(x) N0 projects the null basis N0 at the terminal state onto the null space of
-        dg/dx at x (P = I - G^T (G G^T)^-1 G), so this stays exact for nonlinear g.
+        dg/dx at x (P = I - G^T (G G^T)^-1 G), so this stays exact for nonlinear g; for an affine
+        g (`linear_terminal_constraint`) P N0 = N0.
         """
-        g_x = jax.jacfwd(self.ocp.terminal_constraint)(x)
         basis = jnp.asarray(self.null_basis, dtype=x.dtype)
+        if self.ocp.linear_terminal_constraint:
+            return basis.T @ lam  # P(x) N0 = N0: dg/dx is the constant whose null space N0 spans
+        g_x = jax.jacfwd(self.ocp.terminal_constraint)(x)
         correction = g_x.T @ spd_solve(g_x @ g_x.T, g_x @ basis)
         return (basis - correction).T @ lam
 

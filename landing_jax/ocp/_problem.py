@@ -1,6 +1,7 @@
 """The optimal control problem: dynamics, running cost, terminal constraint."""
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 from jaxtyping import Array, Float
@@ -20,6 +21,10 @@ class AbstractOptimalControlProblem(eqx.Module):
     n_terminal: eqx.AbstractVar[int]
     # True when f is affine and L quadratic in u: then u* = argmin_u H is one exact Newton step.
     control_affine_quadratic: eqx.AbstractVar[bool]
+    # True when g is affine in x: then dg/dx is constant, and the transversality condition is
+    # N0^T lambda with the null basis N0 at the terminal state (no projection onto the null
+    # space of dg/dx at x, whose unrolled solve is a large part of every compiled program).
+    linear_terminal_constraint: ClassVar[bool] = False
 
     @abc.abstractmethod
     def dynamics(self, x: Float[Array, " n"], u: Float[Array, " m"]) -> Float[Array, " n"]:
