@@ -93,7 +93,11 @@ class PontryaginSystem(eqx.Module):
         n = self.n_state
         x, lam = y[:n], y[n:]
         u = self.optimal_control(x, lam)
-        return jnp.concatenate([self.ocp.dynamics(x, u), self.costate_rhs(x, lam, u)])
+        # f and -dH/dx = -(L_x + f_x^T lambda) from one pass through f and its pullback (not a
+        # pass for f and another inside jax.grad of H): the same numbers, a smaller program.
+        f, pullback = jax.vjp(lambda x: self.ocp.dynamics(x, u), x)
+        (f_x_lam,) = pullback(lam)
+        return jnp.concatenate([f, -(jax.grad(self.ocp.running_cost)(x, u) + f_x_lam)])
 
     @_traced_once
     def canonical_jacobian(self, y: Float[Array, " 2n"]) -> Float[Array, "2n 2n"]:
