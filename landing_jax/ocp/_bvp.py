@@ -68,10 +68,10 @@ class PontryaginBVP(AbstractTwoPointBVP):
 
     def rhs_jacobian(self, tau, y, p, args: LandingArgs):
         tf = self.final_time(p, args)
-        jac_y = tf * self.pmp.canonical_jacobian(y)
         if self.free_time:
-            return jac_y, self.pmp.canonical_rhs(y)[:, None]
-        return jac_y, jnp.zeros((y.shape[0], 0), y.dtype)
+            rhs, jac = self.pmp.canonical_rhs_and_jacobian(y)
+            return tf * jac, rhs[:, None]
+        return tf * self.pmp.canonical_jacobian(y), jnp.zeros((y.shape[0], 0), y.dtype)
 
     def bc_left(self, ya, p, args: LandingArgs):
         return ya[: self.pmp.n_state] - args.x0

@@ -97,7 +97,7 @@ class PontryaginSystem(eqx.Module):
         # pass for f and another inside jax.grad of H): the same numbers, a smaller program.
         f, pullback = jax.vjp(lambda x: self.ocp.dynamics(x, u), x)
         (f_x_lam,) = pullback(lam)
-        return jnp.concatenate([f, -(jax.grad(self.ocp.running_cost)(x, u) + f_x_lam)])
+        return jnp.concatenate([f, -(jax.grad(self.ocp.running_cost, argnums=0)(x, u) + f_x_lam)])
 
     @_traced_once
     def canonical_jacobian(self, y: Float[Array, " 2n"]) -> Float[Array, "2n 2n"]:
@@ -109,20 +109,31 @@ class PontryaginSystem(eqx.Module):
         gives every block; this is several times cheaper than `jax.jacfwd(canonical_rhs)`,
         which would differentiate through the computation of u* itself.
         """
+        return self.canonical_rhs_and_jacobian(y)[1]
+
+    @_traced_once
+    def canonical_rhs_and_jacobian(self, y: Float[Array, " 2n"]) -> tuple[Float[Array, " 2n"], Float[Array, "2n 2n"]]:
+        """Return (`canonical_rhs`, `canonical_jacobian`) at y: the RHS is the primal value of
+        the Jacobian's forward pass (the same numbers as `canonical_rhs`, at no extra cost)."""
         n = self.n_state
         x, lam = y[:n], y[n:]
         u = self.optimal_control(x, lam)
 
         def first_derivatives(x, u):
-            grad_x, grad_u = jax.grad(self.hamiltonian, argnums=(0, 2))(x, lam, u)
-            return self.ocp.dynamics(x, u), grad_x, grad_u
+            # f, H_x and H_u as `canonical_rhs` forms them (one pass through f and its pullback).
+            f, pullback = jax.vjp(self.ocp.dynamics, x, u)
+            f_x_lam, f_u_lam = pullback(lam)
+            l_x, l_u = jax.grad(self.ocp.running_cost, argnums=(0, 1))(x, u)
+            out = (f, l_x + f_x_lam, l_u + f_u_lam)
+            return out, out[:2]
 
-        (f_x, f_u), (h_xx, h_xu), (h_ux, h_uu) = jax.jacfwd(first_derivatives, argnums=(0, 1))(x, u)
+        jac, (f, h_x) = jax.jacfwd(first_derivatives, argnums=(0, 1), has_aux=True)(x, u)
+        (f_x, f_u), (h_xx, h_xu), (h_ux, h_uu) = jac
         zeros = jnp.zeros((n, n), y.dtype)
         h_yy = jnp.block([[h_xx, f_x.T], [f_x, zeros]])  # y = (x, lambda); H_(lambda lambda) = 0
         h_yu = jnp.concatenate([h_xu, f_u], axis=0)  # (2n, m): H_(lambda u) = f_u
         hess = h_yy - h_yu @ spd_solve(h_uu, h_yu.T)
-        return jnp.concatenate([hess[n:], -hess[:n]], axis=0)
+        return jnp.concatenate([f, -h_x]), jnp.concatenate([hess[n:], -hess[:n]], axis=0)
 
     def transversality(self, x: Float[Array, " n"], lam: Float[Array, " n"]) -> Float[Array, " n-k"]:
         """Return N(x)^T lambda, shape (n - k,): zero iff lambda = (dg/dx)^T alpha for some alpha.
