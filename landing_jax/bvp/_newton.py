@@ -107,11 +107,14 @@ class ChordNewton(AbstractBatchedIteration):
         return newton_residual, bc_residual, converged, finite
 
     # ---- init / step / terminate ---------------------------------------------------------
-    def init(self, bvp: AbstractTwoPointBVP, tau, y, p, args, active, lu, refresh) -> NewtonState:
+    def init(self, bvp: AbstractTwoPointBVP, tau, y, p, args, active, lu, refresh,
+             res: colloc.Residual | None = None) -> NewtonState:
         """Return the state at the guess (y, p): rows not `active`, converged or not finite are
-        done; the others take their first step with `lu` where `refresh` is False."""
+        done; the others take their first step with `lu` where `refresh` is False. `res` is the
+        residual at the guess where the caller has it (computed here otherwise)."""
         batch = y.shape[0]
-        res = self.residual(bvp, tau, y, p, args)
+        if res is None:
+            res = self.residual(bvp, tau, y, p, args)
         _, _, converged, finite = self.converged(bvp, tau, res)
         done = ~active | converged | ~finite
         status = jnp.where(finite, Status.SUCCESS, Status.NONFINITE).astype(jnp.int32)
@@ -154,11 +157,12 @@ class ChordNewton(AbstractBatchedIteration):
     def terminate(self, bvp: AbstractTwoPointBVP, s: NewtonState) -> Bool[Array, " B"]:
         return s.done
 
-    def run(self, bvp: AbstractTwoPointBVP, tau, y, p, args, active, lu, refresh) -> NewtonState:
+    def run(self, bvp: AbstractTwoPointBVP, tau, y, p, args, active, lu, refresh,
+            res: colloc.Residual | None = None) -> NewtonState:
         """`init`, then `iterate` with the last running rows compacted (most rows converge in a
         few iterations; the last ones should not keep the whole batch iterating)."""
         sizes = compaction_sizes(y.shape[0], self.compaction, self.min_compacted_batch)
-        return iterate(self, bvp, self.init(bvp, tau, y, p, args, active, lu, refresh), sizes)
+        return iterate(self, bvp, self.init(bvp, tau, y, p, args, active, lu, refresh, res), sizes)
 
     # ---- the pieces of a step ------------------------------------------------------------
     def _refresh_jacobian(self, bvp, s: NewtonState) -> NewtonState:

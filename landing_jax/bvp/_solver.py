@@ -136,9 +136,10 @@ class CollocationSolver(AbstractBatchedIteration):
           same meshes, e.g. the previous homotopy step) to start chord iterations with.
         - `lu_valid`: (B,) which paths' `lu` to trust (default all); the others compute a fresh
           one.
-        - `active`: (B,) the paths to solve (default all). The others are returned as given,
-          with status MAX_ITERATIONS and 0 iterations, so that dead paths of a continuation
-          cost nothing.
+        - `active`: (B,) the paths to solve (default all). The others are returned as given
+          (mesh, y, p, `lu`), with status MAX_ITERATIONS, 0 iterations and NaN in `f`, the
+          residuals and the error estimate (nothing is evaluated for them), so that dead paths
+          of a continuation cost nothing.
 
         **Returns:**
         A `BVPSolution` with a strict status per path.
@@ -220,16 +221,22 @@ class CollocationSolver(AbstractBatchedIteration):
     # ---- mesh rounds as init / step / terminate ---------------------------------------------
     def init(self, bvp: AbstractTwoPointBVP, tau, y, p, args, active, lu, refresh) -> RoundState:
         """The guesses before round 0: the active paths pending (status TOLERANCE_NOT_MET, round
-        0), the others MAX_ITERATIONS with 0 iterations."""
+        0), the others MAX_ITERATIONS with 0 iterations. Nothing is evaluated here: residuals,
+        error estimates and f are NaN until a round solves the row (the residual at the guess
+        is computed once, by round 0: one traced copy of the RHS less)."""
         batch = y.shape[0]
-        res = self.newton.residual(bvp, tau, y, p, args)
+        dtype = y.dtype
+        nan = lambda shape: jnp.full(shape, jnp.nan, dtype)
+        res_shape = jax.eval_shape(lambda: self.newton.residual(bvp, tau, y, p, args))
+        res = jax.tree_util.tree_map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), res_shape)
         zeros = jnp.zeros(batch, jnp.int32)
-        step = jnp.zeros(y.shape[:2] + (bvp.n_state + bvp.n_params,), y.dtype)
+        step = jnp.zeros(y.shape[:2] + (bvp.n_state + bvp.n_params,), dtype)
         status = jnp.where(active, Status.TOLERANCE_NOT_MET, Status.MAX_ITERATIONS).astype(jnp.int32)
-        state = NewtonState(tau, args, y, p, res, lu, step, jnp.zeros(batch, y.dtype), refresh, ~active,
+        state = NewtonState(tau, args, y, p, res, lu, step, jnp.zeros(batch, dtype), refresh, ~active,
                             status, zeros, zeros)
-        c = self._assess(bvp, state, zeros, zeros, zeros)
-        return eqx.tree_at(lambda c: c.status, c, status)
+        return RoundState(newton=state, status=status, errors=nan(tau.shape[:1] + (tau.shape[1] - 1,)),
+                          error=nan(batch), newton_res=nan(batch), bc_res=nan(batch),
+                          iterations=zeros, jacobians=zeros, rounds=zeros)
 
     def terminate(self, bvp: AbstractTwoPointBVP, c: RoundState) -> Bool[Array, " B"]:
         """Every path is pending in round 0; after it, those whose error estimate is above tol,
@@ -250,7 +257,10 @@ class CollocationSolver(AbstractBatchedIteration):
             move = pending & (c.rounds > 0)
             tau, y = _where(move, new_tau, tau), _where(move, new_y, y)
             refresh = refresh | move  # a new mesh needs a new Jacobian
-        state = self.newton.run(bvp, tau, y, old.p, old.args, pending, old.lu, refresh)
+        # The residual of every pending row at its guess (round 0) or on its new mesh; the rows
+        # that are not pending keep theirs, as a step of the rounds must leave them unchanged.
+        res = _where(pending, self.newton.residual(bvp, tau, y, old.p, old.args), old.res)
+        state = self.newton.run(bvp, tau, y, old.p, old.args, pending, old.lu, refresh, res)
         update = self._assess(bvp, state, c.iterations + state.iterations,
                               c.jacobians + state.jacobians, c.rounds + 1)
         # Newton leaves the factors of the rows that are not pending as they were (they are done
