@@ -19,6 +19,7 @@ from .._chunked import default_chunk
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
 from .._tree import where_batch as _where
+from . import _collocation as colloc
 from . import _mesh as mesh
 from . import _staircase as staircase
 from ._newton import ChordNewton, NewtonState
@@ -151,10 +152,7 @@ class CollocationSolver(AbstractBatchedIteration):
                 raise ValueError("adapt_initial_mesh moves the mesh, so a given `lu` would not match it")
             tau, y = self._adapt_mesh_to_guess(bvp, tau, y, p, args)
         if lu is None:
-            shapes = jax.eval_shape(
-                lambda: self.newton.factor(bvp, tau, y, p, args, self.newton.residual(bvp, tau, y, p, args))
-            )
-            lu = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+            lu = self._blank_lu(bvp, y)
             refresh = jnp.ones(batch, bool)
         else:
             refresh = jnp.zeros(batch, bool) if lu_valid is None else ~lu_valid
@@ -179,6 +177,31 @@ class CollocationSolver(AbstractBatchedIteration):
             newton_residual=c.newton_res,
             lu=sol.lu,
         )
+
+    def blank_solution(self, bvp: AbstractTwoPointBVP, tau, y, p) -> BVPSolution:
+        """Return a `BVPSolution` of the shapes `solve` returns, holding (tau, y, p) and zeros
+        elsewhere (no valid `lu`): the carry of a homotopy loop before its first step. Built
+        without tracing a solve."""
+        batch = y.shape[0]
+        zeros_i = jnp.zeros(batch, jnp.int32)
+        zeros_f = jnp.zeros(batch, y.dtype)
+        return BVPSolution(tau=tau, y=y, p=p, f=jnp.zeros_like(y), status=zeros_i, iterations=zeros_i,
+                           jacobians=zeros_i, mesh_refinements=zeros_i, error=zeros_f,
+                           rms_residuals=jnp.zeros((batch, tau.shape[1] - 1), y.dtype),
+                           bc_residual=zeros_f, newton_residual=zeros_f, lu=self._blank_lu(bvp, y))
+
+    def _blank_lu(self, bvp, y) -> staircase.StaircaseLU:
+        """Zero factors of the shape a factorisation of the batch's Newton matrices has (a
+        placeholder, never used: every row refreshes its Jacobian first). The shapes come from
+        the factorisation of blocks of the right shapes alone; tracing the Jacobian for them
+        would cost seconds of every first call."""
+        batch, n_nodes, n = y.shape
+        m, n_left = n + bvp.n_params, bvp.n_left
+        block = lambda *shape: jax.ShapeDtypeStruct((batch,) + shape, y.dtype)
+        blocks = colloc.JacobianBlocks(bc_left=block(n_left, m), left=block(n_nodes - 1, m, m),
+                                       right=block(n_nodes - 1, m, m), bc_right=block(m - n_left, m))
+        shapes = jax.eval_shape(jax.vmap(lambda b: staircase.factor(b, self.chunked_lapack)), blocks)
+        return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     def _check(self, bvp, tau, y, p):
         """Raise ValueError for inconsistent shapes or options."""

@@ -70,7 +70,7 @@ class AdaptiveMarch(AbstractBatchedIteration):
         s_start = jnp.full(batch, self.start, dtype)
         args = _args_at(problem.bvp, s_start, x0, tf)
         guess = straight_guess(args.x0, _terminal_state(problem.bvp, dtype), tau[0])
-        blank = initial_carry(problem.solver, problem.bvp, tau, guess, p, args)
+        blank = initial_carry(problem.solver, problem.bvp, tau, guess, p)
         zeros = jnp.zeros(batch, jnp.int32)
         return _AdaptiveState(
             x0=x0,

@@ -12,7 +12,6 @@ uniform march often fails at its first step, a state 1-2 m from the origin: far 
 """
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
@@ -38,12 +37,10 @@ def straight_guess(x_start: Float[Array, "B n"], x_end: Float[Array, " n"], tau:
     return jnp.concatenate([x, jnp.zeros_like(x)], axis=-1)
 
 
-def initial_carry(solver, bvp, tau, y, p, args) -> BVPSolution:
+def initial_carry(solver, bvp, tau, y, p) -> BVPSolution:
     """Return a `BVPSolution` holding the guess (tau, y, p) and zeros elsewhere (no valid `lu`):
     the carry of a homotopy loop before its first step."""
-    shapes = jax.eval_shape(lambda: solver.solve(bvp, tau, y, p, args))
-    blank = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-    return eqx.tree_at(lambda s: (s.tau, s.y, s.p), blank, (tau, y, p))
+    return solver.blank_solution(bvp, tau, y, p)
 
 
 class MarchProblem(eqx.Module):
@@ -93,7 +90,7 @@ def space_march(
     # Step 0 starts from the straight-line guess with no chord matrix; the same scan body
     # serves every step, so the solver is traced once.
     guess = straight_guess(args_at(schedule[0]).x0, x_end, tau[0])
-    blank = initial_carry(solver, bvp, tau, guess, p, args_at(schedule[0]))
+    blank = initial_carry(solver, bvp, tau, guess, p)
 
     def step(carry, k_and_s):
         k, s = k_and_s

@@ -99,8 +99,7 @@ class WarmMarch(AbstractBatchedIteration):
         budget = jnp.full(batch, self.full_budget(n_starts), jnp.int32) if trial_budget is None else trial_budget
         # The first start as the carry (its placeholder factorisation is never used: `has_lu` is
         # False until the polishing solve).
-        start = initial_carry(problem.solver, problem.bvp, tau, y[:, 0], starts_tf[:, :1],
-                              LandingArgs(x_start[:, 0], starts_tf[:, 0]))
+        start = initial_carry(problem.solver, problem.bvp, tau, y[:, 0], starts_tf[:, :1])
         zeros = jnp.zeros(batch, jnp.int32)
         return WarmState(
             budget=budget,
