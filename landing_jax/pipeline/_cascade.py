@@ -25,7 +25,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._status import Status
-from ._pipeline import LandingPipeline
+from ._pipeline import LandingPipeline, pad_candidates
 from ._sharding import for_devices
 from ._solution import LandingSolution
 
@@ -36,8 +36,8 @@ def run_full(pipeline: LandingPipeline, x0):
 
 
 @eqx.filter_jit
-def _run_warm(pipeline: LandingPipeline, x0, turn, budget):
-    return pipeline.warm_call(x0, turn, budget)
+def _run(fn, *args):
+    return fn(*args)
 
 
 @eqx.filter_jit
@@ -48,25 +48,42 @@ def _run_on_mesh(fn, args, mesh: Mesh):
                          check_vma=False)(*args)
 
 
+def _call(fn, args, mesh: Mesh | None):
+    """Run the jit-compiled `fn(*args)`, split over the devices of `mesh` where given (every
+    array of args has the batch axis first)."""
+    if mesh is None:
+        return _run(fn, *args)
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    args = jax.tree.map(lambda a: jax.device_put(a, sharding), args)
+    return _run_on_mesh(fn, args, mesh)
+
+
+def _warm_stages(pipeline: LandingPipeline, x0, turn, budget, mesh: Mesh | None) -> LandingSolution:
+    """`warm_call` as three programs: `warm_front`, then `warm_refine` only where some row needs
+    the (2N - 1)-node solve (else `pad_candidates`, which gives the same result: a first landing
+    rarely needs that solve, and skips compiling it), then `warm_conclude`."""
+    c = _call(pipeline.warm_front, (x0, turn, budget), mesh)
+    if pipeline.warm_refine_fraction > 0:
+        needs = bool(np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET))
+        c = _call(pipeline.warm_refine if needs else pad_candidates, (c,), mesh)
+    return _call(pipeline.warm_conclude, (c,), mesh)
+
+
 def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=None, budget=None):
-    """Run `warm_call` (with `turn`, zeros by default, and the trial budget `budget`, all of
-    them by default: arrays, so that one program serves both fast-path solves) or `__call__`
-    on x0, split over `mesh` where given."""
+    """Run the fast path (`_warm_stages`, with `turn`, zeros by default, and the trial budget
+    `budget`, all of them by default: arrays, so that one program serves both fast-path
+    solves) or `__call__` on x0, split over `mesh` where given."""
     sharded = mesh is not None and x0.shape[0] % mesh.shape["batch"] == 0
     if sharded:
         pipeline = for_devices(pipeline, mesh)
-    if warm:
-        batch = x0.shape[0]
-        turn = jnp.zeros(batch, jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
-        every = pipeline.warm_control.full_budget(pipeline.warm_attempts)
-        budget = jnp.full(batch, every, jnp.int32) if budget is None else jnp.asarray(budget, jnp.int32)
-        fn, args = pipeline.warm_call, (x0, turn, budget)
-    else:
-        fn, args = pipeline, (x0,)
-    if not sharded:
-        return _run_warm(pipeline, *args) if warm else run_full(pipeline, *args)
-    args = tuple(jax.device_put(a, NamedSharding(mesh, PartitionSpec("batch"))) for a in args)
-    return _run_on_mesh(fn, args, mesh)
+    mesh = mesh if sharded else None
+    if not warm:
+        return run_full(pipeline, x0) if mesh is None else _call(pipeline, (x0,), mesh)
+    batch = x0.shape[0]
+    turn = jnp.zeros(batch, jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
+    every = pipeline.warm_control.full_budget(pipeline.warm_attempts)
+    budget = jnp.full(batch, every, jnp.int32) if budget is None else jnp.asarray(budget, jnp.int32)
+    return _warm_stages(pipeline, x0, turn, budget, mesh)
 
 
 def other_way_rows(pipeline: LandingPipeline, x0, first: LandingSolution):

@@ -21,7 +21,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from .._status import Status
 from .._tree import where_batch
@@ -52,6 +52,38 @@ ROTATED_YAW = (0.5 * math.pi, -0.5 * math.pi)
 
 #: |theta| above this is refused: the Euler-angle kinematics is singular at pi/2.
 MAX_PITCH = 1.4
+
+
+class Candidates(eqx.Module):
+    """The candidates' free-time solutions between the pipeline's stages (candidate-major rows
+    of C * B; `x0` and `in_status` per state), with what the strict checks and the choice of
+    the cheapest candidate need (`LandingPipeline._conclude`)."""
+
+    x0: Float[Array, "B 12"]
+    in_status: Int[Array, " B"]
+    tau: Float[Array, "CB N"]
+    y: Float[Array, "CB N 24"]
+    f: Float[Array, "CB N 24"]
+    p: Float[Array, "CB 1"]
+    status: Int[Array, " CB"]
+    error: Float[Array, " CB"]
+    iterations: Int[Array, " CB"]
+    march_x0: Float[Array, "CB 12"]
+    cand_tf: Float[Array, " CB"]
+    cand_turn: Float[Array, " CB"]
+    cand_x0_d: Float[Array, "CB 12"]
+    cand_valid: Bool[Array, " CB"]
+    march_iterations: Int[Array, " CB"]
+    march_steps: Int[Array, " CB"]
+
+
+def pad_candidates(c: Candidates) -> Candidates:
+    """Return `c` on meshes of 2N - 1 nodes, as `LandingPipeline._refine` leaves them: each
+    solution padded at tau = 0 with zero-length intervals (on which it is still an exact
+    collocation solution), so that the checks and summaries run once, over one batch."""
+    n_total = 2 * c.tau.shape[1] - 1
+    tau, y, f = jax.vmap(_pad_start, in_axes=(0, 0, 0, None))(c.tau, c.y, c.f, n_total)
+    return eqx.tree_at(lambda c: (c.tau, c.y, c.f), c, (tau, y, f))
 
 
 class LandingPipeline(eqx.Module):
@@ -261,6 +293,20 @@ class LandingPipeline(eqx.Module):
         -1, 0 and +1, restricts rows to the landings that turn that way in yaw
         (`LandingLibrary.nearest`); 0 leaves a row as the pipeline's fields say.
         `trial_budget` (B,) caps each candidate's warm-march trials over all its starts."""
+        return self.warm_conclude(self.warm_refine(self.warm_front(x0, turn, trial_budget)))
+
+    @property
+    def _warm_final_solver(self) -> CollocationSolver:
+        # Each compacted copy of a Newton loop is one more loop body to compile; on sub-batches
+        # of fewer than 32 rows it saves less run time than it costs (docs/results.md).
+        return CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, max_mesh_refinements=self.warm_mesh_refinements,
+                                 adapt_initial_mesh=True, min_compacted_batch=32, **self._solver_options)
+
+    def warm_front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"] | None = None,
+                   trial_budget: Int[Array, " B"] | None = None) -> Candidates:
+        """The first stage of `warm_call`: the warm marches and the strict free-time solve on
+        `n_nodes` nodes. `warm_refine` and `warm_conclude` are the others (the cascade runs
+        them as separate programs: the (2N - 1)-node solve compiles only if a batch needs it)."""
         if self.library is None:
             raise ValueError("warm_call needs a pipeline with a library")
         batch = x0.shape[0]
@@ -296,70 +342,101 @@ class LandingPipeline(eqx.Module):
                             (jnp.tile(fine_tau, (k * batch, 1)), fine_y))
         cand_tf = guess.p[:, 0]
         zero_turn = jnp.zeros(k * batch, dtype)
-        final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol,
-                                         max_mesh_refinements=self.warm_mesh_refinements,
-                                         adapt_initial_mesh=True, min_compacted_batch=32,
-                                         **self._solver_options)
-        return self._finish(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
-                            jnp.tile(safe_x0_d, (k, 1)), cand_valid, march.iterations,
-                            march.steps, fast_path=True, final_solver=final_solver,
-                            refine_fraction=self.warm_refine_fraction)
+        return self._final_solve(x0, in_status, guess, march.reached, cand_x0, cand_tf, zero_turn,
+                                 jnp.tile(safe_x0_d, (k, 1)), cand_valid, march.iterations,
+                                 march.steps, self._warm_final_solver)
+
+    def warm_refine(self, c: Candidates) -> Candidates:
+        """The second stage of `warm_call`: the (2N - 1)-node solve of the rows that need it,
+        every candidate then on 2N - 1 nodes (`pad_candidates` alone where no row needs it)."""
+        return self._refine(c, self._warm_final_solver, self.warm_refine_fraction)
+
+    def warm_conclude(self, c: Candidates) -> LandingSolution:
+        """The last stage of `warm_call`: strict checks and the cheapest verified candidate."""
+        return self._conclude(c, True)
 
     def _finish(self, x0, in_status, guess, reached, march_x0, cand_tf, cand_turn, cand_x0_d,
                 cand_valid, march_iterations, march_steps, fast_path: bool,
                 final_solver: CollocationSolver | None = None,
                 refine_fraction: float | None = None) -> LandingSolution:
         """The free-time solve from each candidate's guess, refinement, strict checks, and the
-        cheapest verified candidate per x0 (candidate-major rows of C * B)."""
-        batch = x0.shape[0]
-        dtype = x0.dtype
-        n_cand = cand_tf.shape[0] // batch
-        *_, model, this = self._prepare(x0)
-        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
-        free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
+        cheapest verified candidate per x0 (candidate-major rows of C * B): `_final_solve`,
+        `_refine` and `_conclude` in one trace."""
         if final_solver is None:
             final_solver = CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, **self._solver_options)
         if refine_fraction is None:
             refine_fraction = self.refine_fraction
+        c = self._final_solve(x0, in_status, guess, reached, march_x0, cand_tf, cand_turn, cand_x0_d,
+                              cand_valid, march_iterations, march_steps, final_solver)
+        return self._conclude(self._refine(c, final_solver, refine_fraction), fast_path)
+
+    def _final_solve(self, x0, in_status, guess, reached, march_x0, cand_tf, cand_turn, cand_x0_d,
+                     cand_valid, march_iterations, march_steps, final_solver) -> "Candidates":
+        """The strict free-time solve from each candidate's guess (N nodes)."""
+        *_, this = self._prepare(x0)
+        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
         guess_p = cand_tf[:, None] if guess.p.shape[1] == 0 else guess.p
         sol = final_solver.solve(free, guess.tau, guess.y, guess_p,
                                  LandingArgs(march_x0, cand_tf), active=reached)
         sol = require_positive_final_time(sol)
-        status = jnp.where(reached, sol.status, Status.CONTINUATION_FAILED)
+        status = jnp.where(reached, sol.status, Status.CONTINUATION_FAILED).astype(jnp.int32)
+        return Candidates(x0=x0, in_status=in_status, tau=sol.tau, y=sol.y, f=sol.f, p=sol.p,
+                          status=status, error=sol.error, iterations=sol.iterations,
+                          march_x0=march_x0, cand_tf=cand_tf, cand_turn=cand_turn,
+                          cand_x0_d=cand_x0_d, cand_valid=cand_valid,
+                          march_iterations=march_iterations, march_steps=march_steps)
 
-        tau, y, f, p, error, iterations = sol.tau, sol.y, sol.f, sol.p, sol.error, sol.iterations
-        sub_batch = int(round(refine_fraction * status.shape[0]))
-        if refine_fraction > 0:
-            # Paths whose only fault is the error estimate get a second solve on a mesh of
-            # 2N - 1 nodes (each interval halved), in a compacted sub-batch: static shapes.
-            needs = status == Status.TOLERANCE_NOT_MET
-            idx = jnp.argsort(~needs, stable=True)[: max(1, sub_batch)]
-            fine_tau = jax.vmap(_halve_intervals)(sol.tau[idx])
-            fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(
-                sol.tau[idx], sol.y[idx], sol.f[idx], fine_tau
-            )
-            sub_args = LandingArgs(march_x0[idx], cand_tf[idx])
-            fine = final_solver.solve(free, fine_tau, fine_y, sol.p[idx], sub_args, active=needs[idx])
-            fine = require_positive_final_time(fine)
-            better = needs[idx] & fine.success
+    def _refine(self, c: "Candidates", final_solver, refine_fraction: float) -> "Candidates":
+        """Re-solve on a mesh of 2N - 1 nodes the candidates whose only fault is the error
+        estimate (a sub-batch of `refine_fraction` of the rows), and put every candidate on
+        that mesh (`pad_candidates`). Without rows that need it the solve changes nothing, so
+        `pad_candidates` alone gives the same result (the cascade then skips this program)."""
+        if refine_fraction <= 0:
+            return c
+        *_, this = self._prepare(c.x0)
+        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        sub_batch = int(round(refine_fraction * c.status.shape[0]))
+        # Paths whose only fault is the error estimate get a second solve on a mesh of 2N - 1
+        # nodes (each interval halved), in a compacted sub-batch: static shapes.
+        needs = c.status == Status.TOLERANCE_NOT_MET
+        idx = jnp.argsort(~needs, stable=True)[: max(1, sub_batch)]
+        fine_tau = jax.vmap(_halve_intervals)(c.tau[idx])
+        fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(
+            c.tau[idx], c.y[idx], c.f[idx], fine_tau
+        )
+        sub_args = LandingArgs(c.march_x0[idx], c.cand_tf[idx])
+        fine = final_solver.solve(free, fine_tau, fine_y, c.p[idx], sub_args, active=needs[idx])
+        fine = require_positive_final_time(fine)
+        better = needs[idx] & fine.success
+        padded = pad_candidates(c)
+        rows = lambda coarse, refined: coarse.at[idx].set(where_batch(better, refined, coarse[idx]))
+        return eqx.tree_at(
+            lambda c: (c.tau, c.y, c.f, c.p, c.status, c.error, c.iterations),
+            padded,
+            (rows(padded.tau, fine.tau), rows(padded.y, fine.y), rows(padded.f, fine.f),
+             rows(padded.p, fine.p), rows(padded.status, fine.status.astype(jnp.int32)),
+             rows(padded.error, fine.error),
+             padded.iterations.at[idx].add(jnp.where(better, fine.iterations, 0))),
+        )
 
-            # Every candidate on one (2N - 1)-node mesh: a coarse solution is padded at tau = 0
-            # with zero-length intervals (on which it is still an exact collocation solution),
-            # so that the derivatives and the summaries below run once, over one batch.
-            tau, y, f = jax.vmap(_pad_start, in_axes=(0, 0, 0, None))(tau, y, f, fine_tau.shape[1])
-            rows = lambda coarse, refined: coarse.at[idx].set(where_batch(better, refined, coarse[idx]))
-            tau, y, f = rows(tau, fine.tau), rows(y, fine.y), rows(f, fine.f)
-            p = rows(p, fine.p)
-            status = rows(status, fine.status)
-            error = rows(error, fine.error)
-            iterations = iterations.at[idx].add(jnp.where(better, fine.iterations, 0))
+    def _conclude(self, c: "Candidates", fast_path: bool) -> LandingSolution:
+        """Strict checks of every candidate's solution and the cheapest verified one per x0."""
+        x0, in_status = c.x0, c.in_status
+        batch = x0.shape[0]
+        dtype = x0.dtype
+        n_cand = c.cand_tf.shape[0] // batch
+        *_, model, this = self._prepare(x0)
+        free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
+        tau, y, p, status, error, iterations = c.tau, c.y, c.p, c.status, c.error, c.iterations
+        cand_valid, march_iterations, march_steps = c.cand_valid, c.march_iterations, c.march_steps
+        cand_tf = c.cand_tf
 
         # Back to the problem from x0: the turned-back path solves it exactly (f is recomputed).
-        x_back, lam_back = model.rotated_about_vertical(y[..., :12], y[..., 12:], -cand_turn[:, None])
+        x_back, lam_back = model.rotated_about_vertical(y[..., :12], y[..., 12:], -c.cand_turn[:, None])
         y = jnp.concatenate([x_back, lam_back], axis=-1)
 
         s = jnp.linspace(0.0, 1.0, self.n_times, dtype=dtype)
-        y, p, f = _differentiable(free_d, tau, y, p, LandingArgs(cand_x0_d, cand_tf),
+        y, p, f = _differentiable(free_d, tau, y, p, LandingArgs(c.cand_x0_d, cand_tf),
                                   status == Status.SUCCESS)
         out = self._summarise(free_d, tau, y, p, f, status, s)
 
