@@ -271,3 +271,27 @@ def test_the_cascade_sharded_over_two_devices_equals_the_single_device_solve(sta
     for key in ("cost", "x"):
         np.testing.assert_allclose(sharded[key], np.asarray(getattr(single, key)), rtol=1e-9,
                                    atol=1e-9, equal_nan=True)
+
+
+def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
+    # The cascade runs the fast path as three programs and compiles `warm_refine` only for a
+    # batch with a row above tol; elsewhere `pad_candidates` stands in for it, which is exact
+    # only if `warm_refine` leaves every other row as `pad_candidates` does.
+    from landing_jax.pipeline import default_pipeline
+    from landing_jax.pipeline._cascade import _run
+    from landing_jax.pipeline._pipeline import pad_candidates
+
+    pipeline = default_pipeline(**OPTIONS)
+    x0 = jnp.asarray(states)
+    turn = jnp.zeros(4, jnp.int32)
+    budget = jnp.full(4, pipeline.warm_control.full_budget(pipeline.warm_attempts), jnp.int32)
+    front = _run(pipeline.warm_front, x0, turn, budget)
+    assert front.tau.shape[1] == OPTIONS["n_nodes"]
+    # Row 0 as if its error estimate were above tol: the finer solve re-solves it.
+    front = dataclasses.replace(front, status=front.status.at[0].set(Status.TOLERANCE_NOT_MET))
+    refined, padded = _run(pipeline.warm_refine, front), _run(pad_candidates, front)
+    assert refined.tau.shape == padded.tau.shape == (4, 2 * OPTIONS["n_nodes"] - 1)
+    for a, b in zip(jax.tree.leaves(refined), jax.tree.leaves(padded)):
+        np.testing.assert_array_equal(np.asarray(a)[1:], np.asarray(b)[1:])
+    assert refined.status[0] == Status.SUCCESS
+    assert np.unique(np.asarray(refined.tau[0])).size == 2 * OPTIONS["n_nodes"] - 1

@@ -8,8 +8,12 @@ fixed size, to the full pipeline (`LandingPipeline.__call__`), whose program is 
 when some batch needs it. So reliability cannot fall below the full pipeline's, and each row
 says which path solved it (`LandingSolution.fast_path`).
 
-This is host-side orchestration between two compiled programs: it needs concrete x0. Under a
-JAX transformation (`jax.grad`, `jax.jit`) `landing_jax.solve` runs the full pipeline alone.
+This is host-side orchestration between compiled programs: it needs concrete x0. The fast path
+itself runs as three (`warm_front`: the marches and the N-node solve; `warm_refine`: the
+(2N - 1)-node solve, compiled and run only when some row is above tol; `warm_conclude`: checks
+and choice), so that a first call compiles no solver that its batch does not use, and no
+single program is as large (compile time and peak memory). Under a JAX transformation
+(`jax.grad`, `jax.jit`) `landing_jax.solve` runs the full pipeline alone.
 
 With a `mesh` (several local devices: GPUs, or host devices made with XLA_FLAGS=
 --xla_force_host_platform_device_count=D) each stage splits its batch over the devices
