@@ -179,9 +179,16 @@ class CollocationSolver(AbstractBatchedIteration):
         )
 
     def blank_solution(self, bvp: AbstractTwoPointBVP, tau, y, p) -> BVPSolution:
-        """Return a `BVPSolution` of the shapes `solve` returns, holding (tau, y, p) and zeros
-        elsewhere (no valid `lu`): the carry of a homotopy loop before its first step. Built
-        without tracing a solve."""
+        """Return a placeholder solution: the carry of a homotopy loop before its first step.
+
+        **Arguments:**
+        - `bvp`: the problem `solve` would be given.
+        - `tau`, `y`, `p`: (B, N), (B, N, n), (B, n_p): the meshes and the guesses to hold.
+
+        **Returns:**
+        A `BVPSolution` of the shapes `solve` returns for these arguments, holding (tau, y, p)
+        and zeros elsewhere (no valid `lu`). It is built without tracing a solve.
+        """
         batch = y.shape[0]
         zeros_i = jnp.zeros(batch, jnp.int32)
         zeros_f = jnp.zeros(batch, y.dtype)

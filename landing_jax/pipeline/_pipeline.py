@@ -306,7 +306,15 @@ class LandingPipeline(eqx.Module):
                    trial_budget: Int[Array, " B"] | None = None) -> Candidates:
         """The first stage of `warm_call`: the warm marches and the strict free-time solve on
         `n_nodes` nodes. `warm_refine` and `warm_conclude` are the others (the cascade runs
-        them as separate programs: the (2N - 1)-node solve compiles only if a batch needs it)."""
+        them as separate programs: the (2N - 1)-node solve compiles only if a batch needs it).
+
+        **Arguments:** as `warm_call`.
+
+        **Returns:**
+        The `Candidates` (one per state: `warm_neighbours` = 1 by default) on `n_nodes` nodes,
+        with a strict status each; `warm_conclude(warm_refine(...))` of it is `warm_call`'s
+        result.
+        """
         if self.library is None:
             raise ValueError("warm_call needs a pipeline with a library")
         batch = x0.shape[0]
