@@ -3,8 +3,9 @@
     python experiments/compile_time.py --batch 64
     XLA_FLAGS=--xla_backend_optimization_level=0 python experiments/compile_time.py --batch 64
 
-Lowers `LandingPipeline.warm_call` (shipped defaults) for `--batch` states of seed 7, compiles
-it, and runs it once; prints one JSON line with lower_s, compile_s, run_s, the success rate and
+Lowers `LandingPipeline.warm_call` (shipped defaults) for `--batch` states of seed 7 as one
+program (the cascade runs it as three: `python experiments/program_size.py --compile` times
+those), compiles it, and runs it once; prints one JSON line with lower_s, compile_s, run_s, the success rate and
 the sum of the costs (to check that a compiler option leaves the answers unchanged).
 """
 
