@@ -71,9 +71,9 @@ def test_quadrotor_canonical_system_matches_the_independent_sympy_derivation(qua
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_costate_rhs_is_minus_the_central_difference_gradient_of_H(model, rng):
-    """Every component of lambda' = -dH/dx agrees with central differences of H(x, lambda, u*)
-    in x (u held at u*(x, lambda))."""
+def test_the_costate_half_of_the_canonical_rhs_is_minus_the_central_difference_gradient_of_H(model, rng):
+    """Every component of lambda' = -dH/dx in `canonical_rhs` agrees with central differences
+    of H(x, lambda, u*) in x (u held at u*(x, lambda))."""
     pmp = MODELS[model]()
     step = 1e-6
     n = pmp.n_state
@@ -85,7 +85,7 @@ def test_costate_rhs_is_minus_the_central_difference_gradient_of_H(model, rng):
         u = pmp.optimal_control(x, lam)
         shifts = jnp.concatenate([eye, -eye]) * step
         h = jax.vmap(lambda dx: pmp.hamiltonian(x + dx, lam, u))(shifts)
-        return pmp.costate_rhs(x, lam, u), h
+        return pmp.canonical_rhs(y)[n:], h
 
     for y in _points(pmp, rng):
         costate, h = map(np.asarray, costate_and_shifted_h(jnp.asarray(y)))

@@ -83,10 +83,6 @@ class PontryaginSystem(eqx.Module):
         """Return H(x, lambda, u*(x, lambda))."""
         return self.hamiltonian(x, lam, self.optimal_control(x, lam))
 
-    def costate_rhs(self, x, lam, u) -> Float[Array, " n"]:
-        """Return lambda' = -dH/dx (x, lambda, u), shape (n,)."""
-        return -jax.grad(self.hamiltonian, argnums=0)(x, lam, u)
-
     @_traced_once
     def canonical_rhs(self, y: Float[Array, " 2n"]) -> Float[Array, " 2n"]:
         """Return y' = (f(x, u*), -dH/dx(x, lambda, u*)) for y = (x, lambda), in original time."""
