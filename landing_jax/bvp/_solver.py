@@ -200,8 +200,8 @@ class CollocationSolver(AbstractBatchedIteration):
     def _blank_lu(self, bvp, y) -> staircase.StaircaseLU:
         """Zero factors of the shape a factorisation of the batch's Newton matrices has (a
         placeholder, never used: every row refreshes its Jacobian first). The shapes come from
-        the factorisation of blocks of the right shapes alone; tracing the Jacobian for them
-        would cost seconds of every first call."""
+        the factorisation of blocks of the right shapes alone, so no Jacobian is traced just
+        for its shapes."""
         batch, n_nodes, n = y.shape
         m, n_left = n + bvp.n_params, bvp.n_left
         block = lambda *shape: jax.ShapeDtypeStruct((batch,) + shape, y.dtype)

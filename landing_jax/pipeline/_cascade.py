@@ -35,13 +35,13 @@ from ._solution import LandingSolution
 
 
 @eqx.filter_jit
-def run_full(pipeline: LandingPipeline, x0):
-    return pipeline(x0)
-
-
-@eqx.filter_jit
 def _run(fn, *args):
     return fn(*args)
+
+
+def run_full(pipeline: LandingPipeline, x0):
+    """The full pipeline (`LandingPipeline.__call__`) on x0, jit-compiled."""
+    return _run(pipeline, x0)
 
 
 @eqx.filter_jit
@@ -82,7 +82,7 @@ def _stage(pipeline: LandingPipeline, x0, warm: bool, mesh: Mesh | None, turn=No
         pipeline = for_devices(pipeline, mesh)
     mesh = mesh if sharded else None
     if not warm:
-        return run_full(pipeline, x0) if mesh is None else _call(pipeline, (x0,), mesh)
+        return _call(pipeline, (x0,), mesh)
     batch = x0.shape[0]
     turn = jnp.zeros(batch, jnp.int32) if turn is None else jnp.asarray(turn, jnp.int32)
     every = pipeline.warm_control.full_budget(pipeline.warm_attempts)

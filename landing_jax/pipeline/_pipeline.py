@@ -321,7 +321,7 @@ class LandingPipeline(eqx.Module):
         dtype = x0.dtype
         in_status, valid, safe_x0_d, safe_x0, _, this = self._prepare(x0)
         k, n_starts = self.warm_neighbours, self.warm_attempts
-        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        free = _free_bvp(this.model)
         # Candidate-major rows, as in `__call__`: row c * B + b starts from x0 b's c-th nearest
         # landing, and after a failed march from its (c + k)-th, (c + 2k)-th, ...
         index = this.library.nearest(this.model, safe_x0, k * n_starts, self.warm_by_turn, turn)  # (B, k R)
@@ -382,7 +382,7 @@ class LandingPipeline(eqx.Module):
                      cand_valid, march_iterations, march_steps, final_solver) -> "Candidates":
         """The strict free-time solve from each candidate's guess (N nodes)."""
         *_, this = self._prepare(x0)
-        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        free = _free_bvp(this.model)
         guess_p = cand_tf[:, None] if guess.p.shape[1] == 0 else guess.p
         sol = final_solver.solve(free, guess.tau, guess.y, guess_p,
                                  LandingArgs(march_x0, cand_tf), active=reached)
@@ -402,7 +402,7 @@ class LandingPipeline(eqx.Module):
         if refine_fraction <= 0:
             return c
         *_, this = self._prepare(c.x0)
-        free = PontryaginBVP(this.model, free_time=True, free_time_condition="scaled_hamiltonian")
+        free = _free_bvp(this.model)
         sub_batch = int(round(refine_fraction * c.status.shape[0]))
         # Paths whose only fault is the error estimate get a second solve on a mesh of 2N - 1
         # nodes (each interval halved), in a compacted sub-batch: static shapes.
@@ -434,7 +434,7 @@ class LandingPipeline(eqx.Module):
         dtype = x0.dtype
         n_cand = c.cand_tf.shape[0] // batch
         *_, model, this = self._prepare(x0)
-        free_d = PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
+        free_d = _free_bvp(model)
         tau, y, p, status, error, iterations = c.tau, c.y, c.p, c.status, c.error, c.iterations
         cand_valid, march_iterations, march_steps = c.cand_valid, c.march_iterations, c.march_steps
         cand_tf = c.cand_tf
@@ -497,6 +497,12 @@ class LandingPipeline(eqx.Module):
         finite = jnp.isfinite(cost) & jnp.all(jnp.isfinite(ys), axis=(1, 2))
         status = jnp.where((status == Status.SUCCESS) & ~finite, Status.NONFINITE, status)
         return dict(status=status.astype(jnp.int32), tf=tf, cost=cost, ys=ys, ctg=ctg)
+
+
+def _free_bvp(model) -> PontryaginBVP:
+    """The free-time BVP that every final solve of the pipeline solves (the paper's scaled
+    Hamiltonian condition t_f H(t_f) = 0)."""
+    return PontryaginBVP(model, free_time=True, free_time_condition="scaled_hamiltonian")
 
 
 def _as_dtype(tree, dtype):
