@@ -8,7 +8,8 @@ program, and the three programs the cascade runs (`warm_front`, `warm_refine`,
 `warm_conclude`). For each it prints the lines of StableHLO with every call inlined (XLA
 inlines them, so this is what it compiles; the per-point functions such as `canonical_rhs`
 appear once per call site) and the functions that take most of them. With `--compile` it also
-times the compilation of the cascade's programs (no compilation cache is used). At code from
+times the compilation of the cascade's programs (no compilation cache is used) and reports the
+temporary buffers each allocates per call (`temp_mb`). At code from
 before the three stages (PYTHONPATH pointing at a checkout of it) it lowers `warm_call` alone.
 The last line is one JSON object.
 """
@@ -89,8 +90,10 @@ def main(argv=None):
         row = {"inlined_lines": lines, "lower_s": round(lower_s, 2), "largest": by_name}
         if args.compile and (name != "warm_call" or len(programs) == 1):
             t0 = time.perf_counter()
-            lowered.compile()
+            compiled = lowered.compile()
             row["compile_s"] = round(time.perf_counter() - t0, 2)
+            # The buffers one call of the program allocates, on top of its inputs and outputs.
+            row["temp_mb"] = round(compiled.compiled.memory_analysis().temp_size_in_bytes / 2**20, 1)
         print(name, json.dumps(row))
         out[name] = row
     print(json.dumps(out))
