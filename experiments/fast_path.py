@@ -61,6 +61,10 @@ def main(argv=None):
     parser.add_argument("--max-trials", type=int, default=24)
     parser.add_argument("--first-step", type=float, default=0.5)
     parser.add_argument("--warm-nodes", type=int, default=41)
+    parser.add_argument("--halve-from", default="256",
+                        help="warm_halve_from: rows from which a batch compacts to half its size first; none: never")
+    parser.add_argument("--update-chunk", default="auto",
+                        help="update_chunk of every solver (rows per chunk of Jacobian refreshes); none: whole batch")
     parser.add_argument("--library", default="default")
     parser.add_argument("--out", default="results/fast_path.json")
     args = parser.parse_args(argv)
@@ -72,6 +76,8 @@ def main(argv=None):
                                 warm_refine_fraction=args.refine_fraction,
                                 warm_other_way_trials=args.other_way_trials,
                                 warm_nodes=args.warm_nodes,
+                                warm_halve_from=None if args.halve_from == "none" else int(args.halve_from),
+                                update_chunk=_chunk(args.update_chunk),
                                 warm_control=WarmMarch(first_step=args.first_step,
                                                        max_trials=args.max_trials))
     mesh = batch_mesh() if jax.local_device_count() > 1 else None
@@ -111,7 +117,8 @@ def main(argv=None):
         "first_rate": float(np.asarray(first.success).mean()), "mesh_refinements": args.mesh_refinements,
         "refine_fraction": args.refine_fraction, "other_way_trials": args.other_way_trials,
         "max_trials": args.max_trials,
-        "first_step": args.first_step, "warm_nodes": args.warm_nodes,
+        "first_step": args.first_step, "warm_nodes": args.warm_nodes, "halve_from": args.halve_from,
+        "update_chunk": args.update_chunk,
         "library_size": pipeline.library.size, "devices": len(jax.devices()),
         "fast_path_rate": float(ok.mean()), "s_per_state": s_per_state,
         "mean_trials": float(np.asarray(sol.homotopy_steps)[ok].mean()),
@@ -145,6 +152,10 @@ def main(argv=None):
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(json.dumps({k: v for k, v in out.items() if not isinstance(v, list)}))
     return 0
+
+
+def _chunk(text: str):
+    return None if text == "none" else text if text == "auto" else int(text)
 
 
 if __name__ == "__main__":

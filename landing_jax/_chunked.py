@@ -13,6 +13,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jaxtyping import Array, Bool, PyTree
 
 
 def default_chunk(chunk: int | None | str) -> int | None:
@@ -54,3 +55,44 @@ def chunked_vmap(fn: Callable, chunk: int | None) -> Callable:
         return jax.tree_util.tree_map(lambda a: a.reshape((n_chunks * chunk,) + a.shape[2:])[:batch], out)
 
     return mapped
+
+
+def update_rows(fn: Callable, chunk: int, mask: Bool[Array, " B"], old: PyTree, *args: PyTree) -> PyTree:
+    """Return `old` with each row where `mask` holds replaced by `fn` of that row of `args`.
+
+    Why: a batched Newton iteration that needs a new Jacobian for a few of its rows would pay
+    for the whole batch's under `vmap`. Here only the masked rows are computed, `chunk` at a
+    time: a `lax.while_loop` over the chunks of the masked rows' indices gathers each chunk's
+    arguments, vmaps `fn` over them and scatters the results into `old` (the loop carry, so
+    the rows that are not masked are neither computed nor copied). The cost is that of the
+    ceil(count / chunk) chunks of masked rows.
+
+    **Arguments:**
+    - `fn`: a function of one row (every argument a pytree of that row's leaves) whose result
+      has the structure, shapes and dtypes of a row of `old`.
+    - `chunk`: rows per chunk.
+    - `mask`: (B,) the rows to compute.
+    - `old`: a pytree of (B, ...) leaves: the result's rows where `mask` is False.
+    - `args`: pytrees of (B, ...) leaves.
+
+    **Returns:**
+    A pytree like `old`.
+    """
+    batch = mask.shape[0]
+    count = jnp.sum(mask, dtype=jnp.int32)
+    # The masked rows' indices first; the tail of the last chunk (any rows) is dropped.
+    order = jnp.argsort(~mask, stable=True).astype(jnp.int32)
+    order = jnp.concatenate([order, jnp.zeros(-batch % chunk, jnp.int32)])
+    batched = jax.vmap(fn)
+
+    def body(i, acc):
+        start = i * chunk
+        rows = lax.dynamic_slice(order, (start,), (chunk,))
+        keep = start + jnp.arange(chunk) < count
+        new = batched(*jax.tree_util.tree_map(lambda a: a[rows], args))
+        target = jnp.where(keep, rows, batch)  # out of bounds: dropped
+        return jax.tree_util.tree_map(
+            lambda o, n: o.at[target].set(n, mode="drop", unique_indices=True), acc, new
+        )
+
+    return lax.fori_loop(0, (count + chunk - 1) // chunk, body, old)

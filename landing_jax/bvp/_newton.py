@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from .._chunked import chunked_vmap
+from .._chunked import chunked_vmap, update_rows
 from .._compaction import compaction_sizes
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
@@ -68,8 +68,10 @@ class ChordNewton(AbstractBatchedIteration):
     exact_midpoint_jacobian: bool = eqx.field(static=True)
     compaction: tuple[float, ...] = eqx.field(static=True)
     min_compacted_batch: int = eqx.field(static=True)
+    halve_from: int | None = eqx.field(static=True)
     chunked_lapack: bool = eqx.field(static=True)
     batch_chunk: int | None = eqx.field(static=True, default=None)
+    update_chunk: int | None = eqx.field(static=True, default=None)
 
     # ---- per-path pieces, vmapped over the batch -----------------------------------------
     def residual(self, bvp: AbstractTwoPointBVP, tau, y, p, args) -> colloc.Residual:
@@ -81,10 +83,14 @@ class ChordNewton(AbstractBatchedIteration):
         one = lambda *row: self._factor_row(bvp, *row)
         return chunked_vmap(one, self.batch_chunk)(tau, y, p, args, res)
 
-    def substitute(self, bvp: AbstractTwoPointBVP, lu, res) -> Float[Array, "B N m"]:
-        """Return J^-1 r for every row."""
+    def substitute(self, bvp: AbstractTwoPointBVP, lu, res, rows: Bool[Array, " B"] | None = None,
+                   old: Float[Array, "B N m"] | None = None) -> Float[Array, "B N m"]:
+        """Return J^-1 r for every row, or with `rows` for those rows (`old` in the others)."""
         one = lambda lu, res: self._substitute_row(bvp, lu, res)
-        return chunked_vmap(one, self.batch_chunk)(lu, res)
+        if rows is None or self.update_chunk is None:
+            new = chunked_vmap(one, self.batch_chunk)(lu, res)
+            return new if rows is None else _where(rows, new, old)
+        return update_rows(one, self.update_chunk, rows, old, lu, res)
 
     def _factor_row(self, bvp, tau, y, p, args, res) -> staircase.StaircaseLU:
         blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
@@ -120,11 +126,7 @@ class ChordNewton(AbstractBatchedIteration):
         status = jnp.where(finite, Status.SUCCESS, Status.NONFINITE).astype(jnp.int32)
         step = jnp.zeros(y.shape[:2] + (bvp.n_state + bvp.n_params,), y.dtype)
         reuse = ~done & ~refresh
-        step = lax.cond(
-            jnp.any(reuse),
-            lambda: _where(reuse, self.substitute(bvp, lu, res), step),
-            lambda: step,
-        )
+        step = lax.cond(jnp.any(reuse), lambda: self.substitute(bvp, lu, res, reuse, step), lambda: step)
         zeros = jnp.zeros(batch, jnp.int32)
         return NewtonState(tau, args, y, p, res, lu, step, _sum_squares(step), refresh, done, status,
                            zeros, zeros)
@@ -161,7 +163,7 @@ class ChordNewton(AbstractBatchedIteration):
             res: colloc.Residual | None = None) -> NewtonState:
         """`init`, then `iterate` with the last running rows compacted (most rows converge in a
         few iterations; the last ones should not keep the whole batch iterating)."""
-        sizes = compaction_sizes(y.shape[0], self.compaction, self.min_compacted_batch)
+        sizes = compaction_sizes(y.shape[0], self.compaction, self.min_compacted_batch, self.halve_from)
         return iterate(self, bvp, self.init(bvp, tau, y, p, args, active, lu, refresh, res), sizes)
 
     # ---- the pieces of a step ------------------------------------------------------------
@@ -169,18 +171,27 @@ class ChordNewton(AbstractBatchedIteration):
         need = ~s.done & s.refresh
         eps = jnp.finfo(s.y.dtype).eps
 
-        # Per row and inside its chunk, so that the factors are selected and used while they
-        # are in cache: a separate whole-batch select of them costs as much as a memory pass.
-        def one(need, old, tau, y, p, args, res, step):
-            new = self._factor_row(bvp, tau, y, p, args, res)
-            singular = need & ~(new.min_pivot_ratio() > 10 * eps)
-            lu = jax.tree_util.tree_map(lambda a, b: jnp.where(need, a, b), new, old)
-            step = jnp.where(need, self._substitute_row(bvp, lu, res), step)
-            return lu, step, singular
+        def one(tau, y, p, args, res):
+            lu = self._factor_row(bvp, tau, y, p, args, res)
+            return lu, self._substitute_row(bvp, lu, res), ~(lu.min_pivot_ratio() > 10 * eps)
 
-        lu, step, singular = chunked_vmap(one, self.batch_chunk)(
-            need, s.lu, s.tau, s.y, s.p, s.args, s.res, s.step
-        )
+        if self.update_chunk is None:
+            # The whole batch vmapped, the new factors selected row by row inside the vmap, so
+            # that they are selected and used while they are in cache (a GPU's parallelism).
+            def select(need, old, step, *row):
+                new, new_step, singular = one(*row)
+                pick = lambda a, b: jnp.where(need, a, b)
+                return jax.tree_util.tree_map(pick, new, old), pick(new_step, step), singular
+
+            lu, step, singular = jax.vmap(select)(need, s.lu, s.step, s.tau, s.y, s.p, s.args, s.res)
+        else:
+            # The rows that ask for a new Jacobian are usually a small part of the batch (a slow
+            # row asks again and again while the others take chord steps): on a CPU only they
+            # are computed.
+            lu, step, singular = update_rows(one, self.update_chunk, need,
+                                             (s.lu, s.step, jnp.zeros_like(need)),
+                                             s.tau, s.y, s.p, s.args, s.res)
+        singular = need & singular
         return eqx.tree_at(
             lambda s: (s.lu, s.step, s.cost, s.jacobians, s.done, s.status),
             s,
@@ -198,11 +209,12 @@ class ChordNewton(AbstractBatchedIteration):
         """Backtrack from alpha = 1 until |J^-1 r|^2 has decreased enough (per path)."""
         n = bvp.n_state
 
-        def trial(alpha):
+        def trial(alpha, rows):
             y_new = s.y - alpha[:, None, None] * s.step[:, :, :n]
             p_new = s.p - alpha[:, None] * s.step[:, 0, n:]
             res_new = self.residual(bvp, s.tau, y_new, p_new, s.args)
-            step_new = self.substitute(bvp, s.lu, res_new)
+            # The substitution for the rows still searching only (the others keep their step).
+            step_new = self.substitute(bvp, s.lu, res_new, rows, s.step)
             cost_new = _sum_squares(step_new)
             ok = jnp.isfinite(cost_new) & (cost_new < (1.0 - 2.0 * alpha * self.sigma) * s.cost)
             return (y_new, p_new, res_new, step_new, cost_new), ok
@@ -214,8 +226,8 @@ class ChordNewton(AbstractBatchedIteration):
         def body(c):
             alpha, accepted, k, best = c
             alpha = jnp.where(accepted | (k == 0), alpha, self.backtrack * alpha)
-            new, ok = trial(alpha)
             pending = ~accepted | (k == 0)
+            new, ok = trial(alpha, pending & ~s.done)
             best = _where(pending, new, best)
             return alpha, accepted | (pending & ok), k + 1, best
 

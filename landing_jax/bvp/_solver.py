@@ -67,6 +67,8 @@ class CollocationSolver(AbstractBatchedIteration):
       still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
       below `min_compacted_batch` are not used): an iteration costs the whole batch, and a
       Jacobian refresh that one slow path asks for would otherwise be paid by every path.
+      `halve_from`: a batch of at least this many rows compacts to half its size first
+      (`compaction_sizes`; None: never).
     - `chunked_lapack`: run the batched LAPACK calls of the factorisations and solves in
       sub-batches of a few matrices (`landing_jax.bvp._lapack`), as two or more host devices
       need: whole-batch calls there can deadlock XLA's CPU backend.
@@ -75,6 +77,10 @@ class CollocationSolver(AbstractBatchedIteration):
       intermediates of a whole-batch vmap of a large batch on a fine mesh do not fit in
       cache); None (the default) vmaps the whole batch; "auto" is 4 on CPU and None on other
       backends. The answers do not depend on it; which is faster does (docs/results.md).
+    - `update_chunk`: a Newton iteration computes new Jacobians and factorisations for the
+      rows that ask for them only, this many at a time (`landing_jax._chunked.update_rows`);
+      None computes them for the whole batch, vmapped, and keeps the rows' old ones where not
+      asked for (the parallelism of a GPU); "auto" (the default) is 4 on CPU, None on others.
 
     `solve` is the entry point. `init`, `step` and `terminate` are its mesh rounds, a batched
     iteration (`landing_jax._iterative`) whose every step runs `newton`, itself one.
@@ -95,14 +101,17 @@ class CollocationSolver(AbstractBatchedIteration):
     estimate_error: bool = eqx.field(static=True, default=True)
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
     min_compacted_batch: int = eqx.field(static=True, default=8)
+    halve_from: int | None = eqx.field(static=True, default=None)
     chunked_lapack: bool = eqx.field(static=True, default=False)
     batch_chunk: int | None | str = eqx.field(static=True, default=None)
+    update_chunk: int | None | str = eqx.field(static=True, default="auto")
 
     @property
     def newton(self) -> ChordNewton:
         """The Newton method of every round, with this solver's options."""
         options = {f.name: getattr(self, f.name) for f in dataclasses.fields(ChordNewton)}
-        return ChordNewton(**{**options, "batch_chunk": default_chunk(self.batch_chunk)})
+        return ChordNewton(**{**options, "batch_chunk": default_chunk(self.batch_chunk),
+                              "update_chunk": default_chunk(self.update_chunk)})
 
     def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
         res = self.newton.residual(bvp, tau, y, p, args)

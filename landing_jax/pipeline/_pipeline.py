@@ -16,6 +16,7 @@ comparing candidates is part of solving, not an extra.
 the origin (`landing_jax.solve` runs it first; see `landing_jax.pipeline._cascade`).
 """
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -141,12 +142,18 @@ class LandingPipeline(eqx.Module):
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
+    - `warm_halve_from`: in the fast path, a batch of at least this many rows (the warm
+      march's, and its solvers' Newton loops) compacts to half its size first
+      (`compaction_sizes`); None: never. The second fast-path solve runs its rows, about 40%
+      of the batch, padded to the whole batch, and so then pays for half of it.
     - `chunked_lapack`: the solvers' batched LAPACK calls run in sub-batches of a few
       matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
       with whole-batch calls their programs can deadlock in XLA's CPU backend.
     - `batch_chunk`: `CollocationSolver(batch_chunk=)` of every solver: rows per chunk of
       their Jacobians, factorisations and substitutions (None, the default: whole batches;
-      "auto": 4 on CPU).
+      "auto": 4 on CPU). `update_chunk`: `CollocationSolver(update_chunk=)` of every solver
+      (rows per chunk of the Jacobian refreshes of the rows that ask for one; "auto", the
+      default: 4 on CPU, None, the whole batch, elsewhere).
     """
 
     model: Quadrotor
@@ -176,13 +183,16 @@ class LandingPipeline(eqx.Module):
     warm_other_way_trials: int = eqx.field(static=True, default=16)
     warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
+    warm_halve_from: int | None = eqx.field(static=True, default=256)
     chunked_lapack: bool = eqx.field(static=True, default=False)
     batch_chunk: int | None | str = eqx.field(static=True, default=None)
+    update_chunk: int | None | str = eqx.field(static=True, default="auto")
 
     @property
     def _solver_options(self) -> dict:
         """The options that every solver of the pipeline shares."""
-        return dict(chunked_lapack=self.chunked_lapack, batch_chunk=self.batch_chunk)
+        return dict(chunked_lapack=self.chunked_lapack, batch_chunk=self.batch_chunk,
+                    update_chunk=self.update_chunk)
 
     def __check_init__(self):
         if self.yaw_wrap not in ("none", "predictor", "all"):
@@ -300,7 +310,8 @@ class LandingPipeline(eqx.Module):
         # Each compacted copy of a Newton loop is one more loop body to compile; on sub-batches
         # of fewer than 32 rows it saves less run time than it costs (docs/results.md).
         return CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, max_mesh_refinements=self.warm_mesh_refinements,
-                                 adapt_initial_mesh=True, min_compacted_batch=32, **self._solver_options)
+                                 adapt_initial_mesh=True, min_compacted_batch=32, halve_from=self.warm_halve_from,
+                                 **self._solver_options)
 
     def warm_front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"] | None = None,
                    trial_budget: Int[Array, " B"] | None = None) -> Candidates:
@@ -336,10 +347,11 @@ class LandingPipeline(eqx.Module):
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
                                          max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32,
-                                         **self._solver_options)
+                                         halve_from=self.warm_halve_from, **self._solver_options)
+        control = dataclasses.replace(self.warm_control, halve_from=self.warm_halve_from)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
-                           cand_x0, self.warm_control, active=cand_valid,
+                           cand_x0, control, active=cand_valid,
                            trial_budget=None if trial_budget is None else jnp.tile(trial_budget, k))
         guess = march.solution
         # Onto the final mesh: the march's coarse mesh is for warm starts only.
