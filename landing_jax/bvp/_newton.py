@@ -9,7 +9,12 @@ computed only after a damped step or a slow contraction.
 Why the method is batch-aware instead of a vmapped per-path loop: under `vmap` a `lax.cond`
 turns into a select that runs both branches, so each iteration would pay for a Jacobian and a
 factorisation on every path. Here the decision is taken batch-wide (`jnp.any`), so iterations in
-which no path needs a new Jacobian skip it entirely; the per-path work is vmapped.
+which no path needs a new Jacobian skip it entirely; the per-path work is vmapped. And on a CPU
+(`update_chunk`) an iteration computes the Jacobians and factorisations of the rows that ask
+for one only, and each line-search trial the substitutions of the rows still searching
+(`landing_jax._chunked.update_rows`): in a continuation most rows take chord steps while a few
+slow ones ask for a new Jacobian at nearly every iteration, so whole-batch refreshes spent most
+of the time on rows that did not need them (docs/results.md, "Per-row refreshes").
 """
 
 import equinox as eqx

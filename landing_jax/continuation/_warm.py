@@ -31,7 +31,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .._chunked import chunked_vmap
+from .._chunked import chunked_vmap, update_rows
 from .._compaction import compaction_sizes
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
@@ -141,7 +141,12 @@ class WarmMarch(AbstractBatchedIteration):
         dx = c.x_target - c.x_start
         x_s = c.x_start + s_try[:, None] * dx
         tangent = lambda lu, dx: _tangent(solver, bvp, lu, dx, prev.tau.shape[1])
-        dy, dp = chunked_vmap(tangent, solver.newton.batch_chunk)(prev.lu, dx)
+        chunk = solver.newton.update_chunk
+        if chunk is None:
+            dy, dp = chunked_vmap(tangent, solver.newton.batch_chunk)(prev.lu, dx)
+        else:  # the rows that step from a factorisation only
+            dy, dp = update_rows(tangent, chunk, c.running & c.has_lu,
+                                 (jnp.zeros_like(prev.y), jnp.zeros_like(prev.p)), prev.lu, dx)
         ds = s_try - c.s
         # Without a factorisation (polishing, or a start that did not polish) a trial starts
         # from z itself.
