@@ -89,11 +89,12 @@ def batched_solve(solver, bvp, inputs, devices):
     return solve, jax.device_put(inputs, NamedSharding(mesh, spec))
 
 
-def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False, batch_chunk=None):
+def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False, batch_chunk=None,
+                    update_chunk="auto"):
     pick, inputs = problem_batch(x0, tf, tau_ref, y_ref, batch, n_nodes)
     bvp = PontryaginBVP(Quadrotor(), free_time=False)
     solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack,
-                               batch_chunk=batch_chunk)
+                               batch_chunk=batch_chunk, update_chunk=update_chunk)
     solve, inputs = batched_solve(solver, bvp, inputs, jax.devices())
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(*inputs))
@@ -134,6 +135,8 @@ def main(argv=None):
                         help="LAPACK calls in sub-batches (CollocationSolver(chunked_lapack=True))")
     parser.add_argument("--batch-chunk", default="none",
                         help="CollocationSolver(batch_chunk=): rows per chunk, 'none' or 'auto'")
+    parser.add_argument("--update-chunk", default="auto",
+                        help="CollocationSolver(update_chunk=): rows per chunk of per-row refreshes, 'none' or 'auto'")
     args = parser.parse_args(argv)
     chunk = parse_batch_chunk(args.batch_chunk)
 
@@ -141,7 +144,8 @@ def main(argv=None):
     count = x0.shape[0] if args.scipy_count is None else min(args.scipy_count, x0.shape[0])
     scipy_results, scipy_s = run_scipy(x0, tf, tau_ref, y_ref, args.tol, count)
     sol, pick, compile_s, ours_s = run_landing_jax(
-        x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats, args.chunked_lapack, chunk
+        x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats, args.chunked_lapack, chunk,
+        parse_batch_chunk(args.update_chunk),
     )
 
     grid = np.linspace(0.0, 1.0, 201)
@@ -155,6 +159,7 @@ def main(argv=None):
         "devices": jax.device_count(),
         "chunked_lapack": args.chunked_lapack,
         "batch_chunk": args.batch_chunk,
+        "update_chunk": args.update_chunk,
         "batch": args.batch,
         "nodes": args.nodes,
         "tol": args.tol,

@@ -108,9 +108,9 @@ def _lapack_batches(hlo_text: str) -> list[int]:
 @pytest.mark.parametrize("stage", ["warm_call", "__call__"])
 def test_a_pipeline_for_several_devices_makes_only_small_lapack_calls(stage):
     """The fast path's and the fallback's programs with `chunked_lapack` (as `solve` builds them
-    for several devices), or with their solvers' pieces in chunks of CHUNK rows: every LAPACK
-    call of the lowered program holds at most CHUNK matrices, while the default program's calls
-    hold whole batches."""
+    for several devices), or with their solvers' pieces in chunks of CHUNK rows, or with the
+    default per-row refreshes: every LAPACK call of the lowered program holds at most CHUNK
+    matrices, while a program with whole-batch refreshes and pieces holds whole batches."""
     pipeline = default_pipeline()
     batch = 8
     x0 = jnp.asarray(sample_initial_states(jax.random.key(0), batch))
@@ -121,8 +121,14 @@ def test_a_pipeline_for_several_devices_makes_only_small_lapack_calls(stage):
             return eqx.filter_jit(lambda p, x, t, b: p.warm_call(x, t, b)).lower(p, x0, turn, budget).as_text()
         return eqx.filter_jit(lambda p, x: p(x)).lower(p, x0).as_text()
 
-    chunked = _lapack_batches(lowered(dataclasses.replace(pipeline, chunked_lapack=True)))
+    # Each way on its own: with whole-batch refreshes (update_chunk=None), a program's calls hold
+    # whole batches unless chunked_lapack or batch_chunk splits them.
+    whole = dataclasses.replace(pipeline, update_chunk=None)
+    chunked = _lapack_batches(lowered(dataclasses.replace(whole, chunked_lapack=True)))
     assert chunked and max(chunked) <= CHUNK
-    rows = _lapack_batches(lowered(dataclasses.replace(pipeline, batch_chunk=CHUNK)))
+    rows = _lapack_batches(lowered(dataclasses.replace(whole, batch_chunk=CHUNK)))
     assert rows and max(rows) <= CHUNK
-    assert max(_lapack_batches(lowered(pipeline))) >= batch
+    assert max(_lapack_batches(lowered(whole))) >= batch
+    # The default on a CPU refreshes the rows that ask, CHUNK at a time: small calls too.
+    default = _lapack_batches(lowered(pipeline))
+    assert default and max(default) <= CHUNK

@@ -188,7 +188,8 @@ class ChordNewton(AbstractBatchedIteration):
                 pick = lambda a, b: jnp.where(need, a, b)
                 return jax.tree_util.tree_map(pick, new, old), pick(new_step, step), singular
 
-            lu, step, singular = jax.vmap(select)(need, s.lu, s.step, s.tau, s.y, s.p, s.args, s.res)
+            lu, step, singular = chunked_vmap(select, self.batch_chunk)(
+                need, s.lu, s.step, s.tau, s.y, s.p, s.args, s.res)
         else:
             # The rows that ask for a new Jacobian are usually a small part of the batch (a slow
             # row asks again and again while the others take chord steps): on a CPU only they
