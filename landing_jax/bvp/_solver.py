@@ -65,8 +65,8 @@ class CollocationSolver(AbstractBatchedIteration):
       boundary residuals within `bc_tol`; the program is smaller and each solve cheaper.
     - `compaction`, `min_compacted_batch`: once no more than these fractions of the batch are
       still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
-      below `min_compacted_batch` are not used): an iteration costs the whole batch, and a
-      Jacobian refresh that one slow path asks for would otherwise be paid by every path.
+      below `min_compacted_batch` are not used): an iteration's residuals and bookkeeping cost
+      the whole batch (and with `update_chunk=None` its Jacobian refreshes too).
       `halve_from`: a batch of at least this many rows compacts to half its size first
       (`compaction_sizes`; None: never).
     - `chunked_lapack`: run the batched LAPACK calls of the factorisations and solves in
