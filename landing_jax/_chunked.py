@@ -63,9 +63,9 @@ def update_rows(fn: Callable, chunk: int, mask: Bool[Array, " B"], old: PyTree, 
     Why: a batched Newton iteration that needs a new Jacobian for a few of its rows would pay
     for the whole batch's under `vmap`. Here only the masked rows are computed, `chunk` at a
     time: a `lax.while_loop` over the chunks of the masked rows' indices gathers each chunk's
-    arguments, vmaps `fn` over them and scatters the results into `old` (the loop carry, so
-    the rows that are not masked are neither computed nor copied). The cost is that of the
-    ceil(count / chunk) chunks of masked rows.
+    arguments, vmaps `fn` over them and scatters the results into `old`, the loop's carry; the
+    rows that are not masked are not computed. The work is that of the ceil(count / chunk)
+    chunks of masked rows.
 
     **Arguments:**
     - `fn`: a function of one row (every argument a pytree of that row's leaves) whose result
