@@ -61,7 +61,7 @@ def main(argv=None):
     parser.add_argument("--max-trials", type=int, default=24)
     parser.add_argument("--first-step", type=float, default=0.5)
     parser.add_argument("--warm-nodes", type=int, default=41)
-    parser.add_argument("--halve-from", default="256",
+    parser.add_argument("--halve-from", default="none",
                         help="warm_halve_from: rows from which a batch compacts to half its size first; none: never")
     parser.add_argument("--update-chunk", default="auto",
                         help="update_chunk of every solver (rows per chunk of Jacobian refreshes); none: whole batch")

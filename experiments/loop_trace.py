@@ -1,6 +1,6 @@
 """Where the cascade's time goes: each stage's seconds, and a timeline of its batched loops.
 
-    python experiments/loop_trace.py --n 256 [--update-chunk none] [--halve-from none] [--no-trace]
+    python experiments/loop_trace.py --n 256 [--update-chunk none] [--halve-from 256] [--no-trace]
 
 Runs `landing_jax.solve`'s cascade (`solve_cascade`, shipped defaults but for the options) on
 `--n` uniform states of S0 (seed 7, the states of bench_pipeline.py), once to compile and once
@@ -56,7 +56,7 @@ def main(argv=None):
     parser.add_argument("--n", type=int, default=256)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--update-chunk", default="auto")
-    parser.add_argument("--halve-from", default="256")
+    parser.add_argument("--halve-from", default="none")
     parser.add_argument("--no-trace", action="store_true")
     args = parser.parse_args(argv)
     log, stages = [], []

@@ -144,8 +144,10 @@ class LandingPipeline(eqx.Module):
       Each round is one more Newton solver in the compiled program.
     - `warm_halve_from`: in the fast path, a batch of at least this many rows (the warm
       march's, and its solvers' Newton loops) compacts to half its size first
-      (`compaction_sizes`); None: never. The second fast-path solve runs its rows, about 40%
-      of the batch, padded to the whole batch, and so then pays for half of it.
+      (`compaction_sizes`); None (the default): never. The second fast-path solve runs its
+      rows, about 40% of the batch, padded to the whole batch; with whole-batch refreshes
+      (`update_chunk=None`) halving made it faster, with the default per-row refreshes it
+      measured no gain and compiles more (docs/results.md, "Per-row refreshes").
     - `chunked_lapack`: the solvers' batched LAPACK calls run in sub-batches of a few
       matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
       with whole-batch calls their programs can deadlock in XLA's CPU backend.
@@ -183,7 +185,7 @@ class LandingPipeline(eqx.Module):
     warm_other_way_trials: int = eqx.field(static=True, default=16)
     warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
-    warm_halve_from: int | None = eqx.field(static=True, default=256)
+    warm_halve_from: int | None = eqx.field(static=True, default=None)
     chunked_lapack: bool = eqx.field(static=True, default=False)
     batch_chunk: int | None | str = eqx.field(static=True, default=None)
     update_chunk: int | None | str = eqx.field(static=True, default="auto")
