@@ -32,6 +32,7 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from bench_solver import parse_batch_chunk  # noqa: E402
 
 from landing_jax import status_messages  # noqa: E402
 from landing_jax.continuation import WarmMarch  # noqa: E402
@@ -77,7 +78,7 @@ def main(argv=None):
                                 warm_other_way_trials=args.other_way_trials,
                                 warm_nodes=args.warm_nodes,
                                 warm_halve_from=None if args.halve_from == "none" else int(args.halve_from),
-                                update_chunk=_chunk(args.update_chunk),
+                                update_chunk=parse_batch_chunk(args.update_chunk),
                                 warm_control=WarmMarch(first_step=args.first_step,
                                                        max_trials=args.max_trials))
     mesh = batch_mesh() if jax.local_device_count() > 1 else None
@@ -152,10 +153,6 @@ def main(argv=None):
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(json.dumps({k: v for k, v in out.items() if not isinstance(v, list)}))
     return 0
-
-
-def _chunk(text: str):
-    return None if text == "none" else text if text == "auto" else int(text)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from bench_solver import parse_batch_chunk  # noqa: E402
 
 from landing_jax.bvp import _newton  # noqa: E402
 from landing_jax.continuation import _warm  # noqa: E402
@@ -71,9 +72,7 @@ def main(argv=None):
         return out
 
     _cascade._stage = timed_stage
-    chunk = None if args.update_chunk == "none" else args.update_chunk if args.update_chunk == "auto" \
-        else int(args.update_chunk)
-    pipeline = default_pipeline(update_chunk=chunk,
+    pipeline = default_pipeline(update_chunk=parse_batch_chunk(args.update_chunk),
                                 warm_halve_from=None if args.halve_from == "none" else int(args.halve_from))
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
     jax.block_until_ready(_cascade.solve_cascade(pipeline, x0).tf)
