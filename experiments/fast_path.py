@@ -62,8 +62,6 @@ def main(argv=None):
     parser.add_argument("--max-trials", type=int, default=24)
     parser.add_argument("--first-step", type=float, default=0.5)
     parser.add_argument("--warm-nodes", type=int, default=41)
-    parser.add_argument("--halve-from", default="none",
-                        help="warm_halve_from: rows from which a batch compacts to half its size first; none: never")
     parser.add_argument("--update-chunk", default="auto",
                         help="update_chunk of every solver (rows per chunk of Jacobian refreshes); none: whole batch")
     parser.add_argument("--library", default="default")
@@ -77,7 +75,6 @@ def main(argv=None):
                                 warm_refine_fraction=args.refine_fraction,
                                 warm_other_way_trials=args.other_way_trials,
                                 warm_nodes=args.warm_nodes,
-                                warm_halve_from=None if args.halve_from == "none" else int(args.halve_from),
                                 update_chunk=parse_batch_chunk(args.update_chunk),
                                 warm_control=WarmMarch(first_step=args.first_step,
                                                        max_trials=args.max_trials))
@@ -118,7 +115,7 @@ def main(argv=None):
         "first_rate": float(np.asarray(first.success).mean()), "mesh_refinements": args.mesh_refinements,
         "refine_fraction": args.refine_fraction, "other_way_trials": args.other_way_trials,
         "max_trials": args.max_trials,
-        "first_step": args.first_step, "warm_nodes": args.warm_nodes, "halve_from": args.halve_from,
+        "first_step": args.first_step, "warm_nodes": args.warm_nodes,
         "update_chunk": args.update_chunk,
         "library_size": pipeline.library.size, "devices": len(jax.devices()),
         "fast_path_rate": float(ok.mean()), "s_per_state": s_per_state,

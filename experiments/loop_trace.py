@@ -1,6 +1,6 @@
 """Where the cascade's time goes: each stage's seconds, and a timeline of its batched loops.
 
-    python experiments/loop_trace.py --n 256 [--update-chunk none] [--halve-from 256] [--no-trace]
+    python experiments/loop_trace.py --n 256 [--update-chunk none] [--no-trace]
 
 Runs `landing_jax.solve`'s cascade (`solve_cascade`, shipped defaults but for the options) on
 `--n` uniform states of S0 (seed 7, the states of bench_pipeline.py), once to compile and once
@@ -57,7 +57,6 @@ def main(argv=None):
     parser.add_argument("--n", type=int, default=256)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--update-chunk", default="auto")
-    parser.add_argument("--halve-from", default="none")
     parser.add_argument("--no-trace", action="store_true")
     args = parser.parse_args(argv)
     log, stages = [], []
@@ -72,8 +71,7 @@ def main(argv=None):
         return out
 
     _cascade._stage = timed_stage
-    pipeline = default_pipeline(update_chunk=parse_batch_chunk(args.update_chunk),
-                                warm_halve_from=None if args.halve_from == "none" else int(args.halve_from))
+    pipeline = default_pipeline(update_chunk=parse_batch_chunk(args.update_chunk))
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
     jax.block_until_ready(_cascade.solve_cascade(pipeline, x0).tf)
     log.clear()
@@ -91,7 +89,7 @@ def main(argv=None):
     for key, (trips, seconds, running, need) in sorted(table.items(), key=lambda kv: -kv[1][1]):
         print(f"{key}: {trips} trips, {seconds:.2f} s, {running / trips:.1f} running, "
               f"{need / trips:.1f} asking for a Jacobian")
-    print(json.dumps({"n": args.n, "update_chunk": args.update_chunk, "halve_from": args.halve_from,
+    print(json.dumps({"n": args.n, "update_chunk": args.update_chunk,
                       "traced": not args.no_trace, "s_per_path": total / args.n,
                       "solved": int(np.asarray(sol.success).sum()),
                       "stages": [{"stage": s, "batch": b, "seconds": round(t, 3)} for s, b, t in stages]}))

@@ -42,13 +42,9 @@ def compacting_while_loop(
     return jax.tree_util.tree_map(lambda full, part: full.at[idx].set(part), state, sub)
 
 
-def compaction_sizes(batch: int, fractions: Sequence[float], smallest: int = 1,
-                     halve_from: int | None = None) -> tuple[int, ...]:
+def compaction_sizes(batch: int, fractions: Sequence[float], smallest: int = 1) -> tuple[int, ...]:
     """Return the sub-batch sizes round(f * batch) for each fraction, descending, leaving out
-    those below `smallest` (a loop on a few rows is not worth another traced body); with
-    `halve_from`, a batch of at least that many rows compacts to half its size first (a wide
-    batch whose rows are fewer than its size, such as a padded one, then pays for half of it).
+    those below `smallest` (a loop on a few rows is not worth another traced body).
     """
-    wide = halve_from is not None and batch >= halve_from
-    sizes = {int(round(f * batch)) for f in (*fractions, *((0.5,) if wide else ()))}
+    sizes = {int(round(f * batch)) for f in fractions}
     return tuple(sorted((k for k in sizes if k >= max(1, smallest)), reverse=True))

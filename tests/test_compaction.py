@@ -47,9 +47,6 @@ def test_compaction_sizes_skip_batches_too_small_to_be_worth_a_loop():
     assert compaction_sizes(128, (0.25, 0.0625), 8) == (32, 8)
     assert compaction_sizes(64, (0.25, 0.0625), 8) == (16,)
     assert compaction_sizes(16, (0.25,), 8) == ()
-    # A batch of at least `halve_from` rows compacts to half its size first; smaller ones not.
-    assert compaction_sizes(256, (0.25, 0.0625), 8, halve_from=256) == (128, 64, 16)
-    assert compaction_sizes(128, (0.25,), 32, halve_from=256) == (32,)
 
 
 def test_compacted_newton_and_march_give_the_plain_solutions():

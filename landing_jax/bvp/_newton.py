@@ -73,7 +73,6 @@ class ChordNewton(AbstractBatchedIteration):
     exact_midpoint_jacobian: bool = eqx.field(static=True)
     compaction: tuple[float, ...] = eqx.field(static=True)
     min_compacted_batch: int = eqx.field(static=True)
-    halve_from: int | None = eqx.field(static=True)
     chunked_lapack: bool = eqx.field(static=True)
     batch_chunk: int | None = eqx.field(static=True, default=None)
     update_chunk: int | None = eqx.field(static=True, default=None)
@@ -168,7 +167,7 @@ class ChordNewton(AbstractBatchedIteration):
             res: colloc.Residual | None = None) -> NewtonState:
         """`init`, then `iterate` with the last running rows compacted (most rows converge in a
         few iterations; the last ones should not keep the whole batch iterating)."""
-        sizes = compaction_sizes(y.shape[0], self.compaction, self.min_compacted_batch, self.halve_from)
+        sizes = compaction_sizes(y.shape[0], self.compaction, self.min_compacted_batch)
         return iterate(self, bvp, self.init(bvp, tau, y, p, args, active, lu, refresh, res), sizes)
 
     # ---- the pieces of a step ------------------------------------------------------------

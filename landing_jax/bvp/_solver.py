@@ -67,8 +67,6 @@ class CollocationSolver(AbstractBatchedIteration):
       still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
       below `min_compacted_batch` are not used): an iteration's residuals and bookkeeping cost
       the whole batch (and with `update_chunk=None` its Jacobian refreshes too).
-      `halve_from`: a batch of at least this many rows compacts to half its size first
-      (`compaction_sizes`; None: never).
     - `chunked_lapack`: run the batched LAPACK calls of the factorisations and solves in
       sub-batches of a few matrices (`landing_jax.bvp._lapack`), as two or more host devices
       need: whole-batch calls there can deadlock XLA's CPU backend.
@@ -101,7 +99,6 @@ class CollocationSolver(AbstractBatchedIteration):
     estimate_error: bool = eqx.field(static=True, default=True)
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
     min_compacted_batch: int = eqx.field(static=True, default=8)
-    halve_from: int | None = eqx.field(static=True, default=None)
     chunked_lapack: bool = eqx.field(static=True, default=False)
     batch_chunk: int | None | str = eqx.field(static=True, default=None)
     update_chunk: int | None | str = eqx.field(static=True, default="auto")

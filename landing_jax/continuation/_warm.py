@@ -83,8 +83,6 @@ class WarmMarch(AbstractBatchedIteration):
     # reach x0 in a few trials, a few need many: `compacting_while_loop`).
     compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25, 0.0625))
     min_compacted_batch: int = eqx.field(static=True, default=8)
-    # A batch of at least this many rows compacts to half its size first (None: never).
-    halve_from: int | None = eqx.field(static=True, default=None)
 
     def full_budget(self, n_starts: int) -> int:
         """The trials a row may use over `n_starts` starts without a `trial_budget`: all of
@@ -238,8 +236,7 @@ def warm_march(
         raise ValueError("warm_march continues free-time extremals; pass a free-time BVP")
     problem = MarchProblem(solver, bvp)
     state = control.init(problem, x_start, tau, y, tf, x_target, active, trial_budget)
-    sizes = compaction_sizes(x_start.shape[0], control.compaction, control.min_compacted_batch,
-                             control.halve_from)
+    sizes = compaction_sizes(x_start.shape[0], control.compaction, control.min_compacted_batch)
     c = iterate(control, problem, state, sizes)
     return MarchResult(c.sol, c.reached, c.failed_step, c.failed_status, c.trials, c.iterations,
                        c.jacobians)

@@ -16,7 +16,6 @@ comparing candidates is part of solving, not an extra.
 the origin (`landing_jax.solve` runs it first; see `landing_jax.pipeline._cascade`).
 """
 
-import dataclasses
 import math
 
 import equinox as eqx
@@ -142,12 +141,6 @@ class LandingPipeline(eqx.Module):
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
-    - `warm_halve_from`: in the fast path, a batch of at least this many rows (the warm
-      march's, and its solvers' Newton loops) compacts to half its size first
-      (`compaction_sizes`); None (the default): never. The second fast-path solve runs its
-      rows, about 40% of the batch, padded to the whole batch; with whole-batch refreshes
-      (`update_chunk=None`) halving made it faster, with the default per-row refreshes it
-      measured no gain and compiles more (docs/results.md, "Per-row refreshes").
     - `chunked_lapack`: the solvers' batched LAPACK calls run in sub-batches of a few
       matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
       with whole-batch calls their programs can deadlock in XLA's CPU backend.
@@ -185,7 +178,6 @@ class LandingPipeline(eqx.Module):
     warm_other_way_trials: int = eqx.field(static=True, default=16)
     warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
-    warm_halve_from: int | None = eqx.field(static=True, default=None)
     chunked_lapack: bool = eqx.field(static=True, default=False)
     batch_chunk: int | None | str = eqx.field(static=True, default=None)
     update_chunk: int | None | str = eqx.field(static=True, default="auto")
@@ -312,7 +304,7 @@ class LandingPipeline(eqx.Module):
         # Each compacted copy of a Newton loop is one more loop body to compile; on sub-batches
         # of fewer than 32 rows it saves less run time than it costs (docs/results.md).
         return CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, max_mesh_refinements=self.warm_mesh_refinements,
-                                 adapt_initial_mesh=True, min_compacted_batch=32, halve_from=self.warm_halve_from,
+                                 adapt_initial_mesh=True, min_compacted_batch=32,
                                  **self._solver_options)
 
     def warm_front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"] | None = None,
@@ -349,11 +341,10 @@ class LandingPipeline(eqx.Module):
         march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
                                          max_jacobians=self.march_max_jacobians,
                                          max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32,
-                                         halve_from=self.warm_halve_from, **self._solver_options)
-        control = dataclasses.replace(self.warm_control, halve_from=self.warm_halve_from)
+                                         **self._solver_options)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
-                           cand_x0, control, active=cand_valid,
+                           cand_x0, self.warm_control, active=cand_valid,
                            trial_budget=None if trial_budget is None else jnp.tile(trial_budget, k))
         guess = march.solution
         # Onto the final mesh: the march's coarse mesh is for warm starts only.
