@@ -90,11 +90,12 @@ def batched_solve(solver, bvp, inputs, devices):
 
 
 def run_landing_jax(x0, tf, tau_ref, y_ref, batch, n_nodes, tol, repeats, chunked_lapack=False, batch_chunk=None,
-                    update_chunk="auto"):
+                    update_chunk="auto", staircase_kernel="auto"):
     pick, inputs = problem_batch(x0, tf, tau_ref, y_ref, batch, n_nodes)
     bvp = PontryaginBVP(Quadrotor(), free_time=False)
     solver = CollocationSolver(tol=tol, adapt_initial_mesh=True, chunked_lapack=chunked_lapack,
-                               batch_chunk=batch_chunk, update_chunk=update_chunk)
+                               batch_chunk=batch_chunk, update_chunk=update_chunk,
+                               staircase_kernel=staircase_kernel)
     solve, inputs = batched_solve(solver, bvp, inputs, jax.devices())
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(*inputs))
@@ -137,15 +138,18 @@ def main(argv=None):
                         help="CollocationSolver(batch_chunk=): rows per chunk, 'none' or 'auto'")
     parser.add_argument("--update-chunk", default="auto",
                         help="CollocationSolver(update_chunk=): rows per chunk of per-row refreshes, 'none' or 'auto'")
+    parser.add_argument("--staircase-kernel", default="auto", choices=["auto", "on", "off"],
+                        help="CollocationSolver(staircase_kernel=): the compiled CPU factorisation and substitution")
     args = parser.parse_args(argv)
     chunk = parse_batch_chunk(args.batch_chunk)
+    kernel = {"auto": "auto", "on": True, "off": False}[args.staircase_kernel]
 
     x0, tf, tau_ref, y_ref = load_problems()
     count = x0.shape[0] if args.scipy_count is None else min(args.scipy_count, x0.shape[0])
     scipy_results, scipy_s = run_scipy(x0, tf, tau_ref, y_ref, args.tol, count)
     sol, pick, compile_s, ours_s = run_landing_jax(
         x0, tf, tau_ref, y_ref, args.batch, args.nodes, args.tol, args.repeats, args.chunked_lapack, chunk,
-        parse_batch_chunk(args.update_chunk),
+        parse_batch_chunk(args.update_chunk), kernel,
     )
 
     grid = np.linspace(0.0, 1.0, 201)
@@ -160,6 +164,7 @@ def main(argv=None):
         "chunked_lapack": args.chunked_lapack,
         "batch_chunk": args.batch_chunk,
         "update_chunk": args.update_chunk,
+        "staircase_kernel": args.staircase_kernel,
         "batch": args.batch,
         "nodes": args.nodes,
         "tol": args.tol,

@@ -1,5 +1,7 @@
 """The collocation building blocks: staircase LU, the block Newton matrix, the Hermite interpolant."""
 
+import shutil
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,6 +9,7 @@ import pytest
 from helpers import DampedPendulum
 
 from landing_jax.bvp import JacobianBlocks, hermite_evaluate, jacobian, residual
+from landing_jax.bvp import _kernel as staircase_kernel
 from landing_jax.bvp import staircase_factor as factor
 from landing_jax.bvp import staircase_solve as solve
 from landing_jax.models import LQLanding
@@ -89,6 +92,50 @@ def test_a_zero_column_gives_a_zero_pivot(rng, node):
     singular = JacobianBlocks(bc_left, left, right, bc_right)
     assert np.linalg.matrix_rank(_assemble(singular)) < n_nodes * m
     assert float(factor(singular).min_pivot_ratio()) == 0.0
+
+
+# ---- the compiled kernels --------------------------------------------------------------------
+
+
+def test_the_kernels_are_installed_where_a_compiler_is():
+    """`pip install` compiles them (hatch_build.py) when a C++ compiler is on PATH."""
+    if shutil.which("c++") is None and shutil.which("g++") is None:
+        pytest.skip("no C++ compiler: the package installs without the kernels")
+    assert staircase_kernel.available()
+
+
+@pytest.mark.skipif(not staircase_kernel.available(), reason="the compiled kernels are not installed")
+@pytest.mark.parametrize("dtype, atol", [(jnp.float64, 1e-12), (jnp.float32, 2e-4)])
+@pytest.mark.parametrize("n_nodes, m, q_a", [(3, 4, 1), (11, 7, 2), (41, 8, 5)])
+def test_the_kernels_factorise_and_solve_like_the_lapack_path(rng, dtype, atol, n_nodes, m, q_a):
+    """Under two vmaps (3 x 2 systems, the batch axes the kernels loop over): the same pivots
+    and factors, and the same solutions, either factorisation with either substitution."""
+    systems = [[_random_blocks(rng, n_nodes, m, q_a) for _ in range(2)] for _ in range(3)]
+    blocks = jax.tree.map(lambda *a: jnp.asarray(np.stack(a), dtype), *[jax.tree.map(
+        lambda *a: np.stack(a), *row) for row in systems])
+    b = [jnp.asarray(rng.normal(size=(3, 2) + s), dtype) for s in ((q_a,), (n_nodes - 1, m), (m - q_a,))]
+    vmap2 = lambda f: jax.vmap(jax.vmap(f))
+    plain = vmap2(factor)(blocks)
+    compiled = vmap2(lambda bl: factor(bl, kernel=True))(blocks)
+    np.testing.assert_array_equal(np.asarray(compiled.panel_perm), np.asarray(plain.panel_perm))
+    np.testing.assert_array_equal(np.asarray(compiled.final_perm), np.asarray(plain.final_perm))
+    for name in ("panel_lu", "upper_right", "final_lu"):
+        np.testing.assert_allclose(np.asarray(getattr(compiled, name)), np.asarray(getattr(plain, name)),
+                                   rtol=0, atol=atol)
+    expected = vmap2(solve)(plain, *b)
+    for lu in (plain, compiled):
+        z = vmap2(lambda lu, *r: solve(lu, *r, kernel=True))(lu, *b)
+        assert z.dtype == dtype
+        np.testing.assert_allclose(np.asarray(z), np.asarray(expected), rtol=0,
+                                   atol=atol * float(jnp.abs(expected).max()))
+
+
+@pytest.mark.skipif(not staircase_kernel.available(), reason="the compiled kernels are not installed")
+def test_the_kernel_reports_a_singular_matrix_as_a_zero_pivot(rng):
+    blocks = _random_blocks(rng, 6, 5, 2)
+    singular = JacobianBlocks(blocks.bc_left, blocks.left.at[3, :, 1].set(0.0),
+                              blocks.right.at[2, :, 1].set(0.0), blocks.bc_right)
+    assert float(factor(singular, kernel=True).min_pivot_ratio()) == 0.0
 
 
 # ---- the collocation Newton matrix ---------------------------------------------------------------

@@ -57,6 +57,7 @@ _TWO_DEVICES = textwrap.dedent(
     sys.path.insert(0, sys.argv[1])
     from test_collocation import _random_blocks
     from landing_jax.bvp import staircase_factor as factor, staircase_solve as solve
+    from landing_jax.bvp._kernel import available
 
     # The staircase of the quadrotor's free-time problem (m = 25) on 41 nodes, 32 paths per device.
     rng = np.random.default_rng(0)
@@ -64,20 +65,28 @@ _TWO_DEVICES = textwrap.dedent(
     blocks = jax.tree.map(lambda *a: jnp.stack(a), *[_random_blocks(rng, n_nodes, m, q_a) for _ in range(batch)])
     b = jnp.asarray(rng.normal(size=(batch, n_nodes - 1, m)))
 
-    def iterate(blocks, b):
+    def iterate(blocks, b, chunked=True, kernel=False):
         def body(_, z):
-            lu = jax.vmap(lambda bl: factor(bl, True))(blocks)
-            return jax.vmap(lambda lu, z: solve(lu, z[0, :q_a], z[1:], z[0, q_a:], chunked=True))(lu, z)
+            lu = jax.vmap(lambda bl: factor(bl, chunked, kernel))(blocks)
+            return jax.vmap(lambda lu, z: solve(lu, z[0, :q_a], z[1:], z[0, q_a:], chunked=chunked,
+                                                kernel=kernel))(lu, z)
         return jax.lax.fori_loop(0, 20, body, jnp.concatenate([b[:, :1], b], axis=1))
 
     mesh = Mesh(np.array(jax.devices()), ("batch",))
     spec = PartitionSpec("batch")
-    sharded = jax.jit(jax.shard_map(iterate, mesh=mesh, in_specs=spec, out_specs=spec))
     args = jax.device_put((blocks, b), NamedSharding(mesh, spec))
-    two = np.asarray(sharded(*args))
-    one = np.asarray(jax.jit(iterate)(blocks, b))
-    assert jax.device_count() == 2 and np.isfinite(one).all()
-    np.testing.assert_allclose(two, one, rtol=1e-12, atol=1e-12)
+    assert jax.device_count() == 2
+    # The chunked LAPACK calls, and the compiled kernels (no LAPACK call at all), on both devices,
+    # against the same on one (20 repeated solves amplify rounding: the kernels' agreement with
+    # LAPACK is test_collocation's).
+    for kernel in (False, True) if available() else (False,):
+        run = lambda blocks, b: iterate(blocks, b, chunked=not kernel, kernel=kernel)
+        one = np.asarray(jax.jit(run)(blocks, b))
+        assert np.isfinite(one).all()
+        # check_vma=False, as the library's own shard_maps: FFI calls carry no varying-axes type.
+        sharded = jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+        two = np.asarray(jax.jit(sharded)(*args))
+        np.testing.assert_allclose(two, one, rtol=1e-11, atol=1e-11)
     print("ok")
     """
 )
@@ -86,7 +95,7 @@ _TWO_DEVICES = textwrap.dedent(
 def test_two_host_devices_factorise_at_once_without_deadlock():
     """Two devices, each running batched factorisations and solves in a loop: with plain LAPACK
     calls this hangs within a few iterations (both pool threads wait on pieces of their calls);
-    chunked, it finishes, with the one-device answers."""
+    chunked, or with the compiled kernels, it finishes, with the one-device answers."""
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     tests_dir = os.path.dirname(os.path.abspath(__file__))
@@ -111,7 +120,8 @@ def test_a_pipeline_for_several_devices_makes_only_small_lapack_calls(stage):
     for several devices), or with their solvers' pieces in chunks of CHUNK rows, or with the
     default per-row refreshes: every LAPACK call of the lowered program holds at most CHUNK
     matrices, while a program with whole-batch refreshes and pieces holds whole batches."""
-    pipeline = default_pipeline()
+    # The LAPACK path (the compiled kernels make no LAPACK call for the staircase systems).
+    pipeline = default_pipeline(staircase_kernel=False)
     batch = 8
     x0 = jnp.asarray(sample_initial_states(jax.random.key(0), batch))
     turn, budget = jnp.zeros(batch, jnp.int32), jnp.full(batch, 10, jnp.int32)

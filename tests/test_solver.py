@@ -89,6 +89,19 @@ def test_the_answers_do_not_depend_on_the_batch_chunk():
         _lq_fixed(11, x0, 2.0, CollocationSolver(batch_chunk=0))
 
 
+def test_the_compiled_staircase_kernels_give_the_lapack_path_s_answers():
+    """Newton with the compiled factorisation and substitution (`staircase_kernel=True`) or
+    the jnp/LAPACK ones: the same statuses, iterations and solutions to rounding."""
+    x0 = np.array([[1.5, -0.8], [0.05, 0.02], [3.0, 2.0], [np.nan, 0.0], [-2.0, 1.0]])
+    kernel = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, staircase_kernel=True))
+    lapack = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, staircase_kernel=False))
+    for name in ("status", "iterations", "jacobians", "mesh_refinements"):
+        np.testing.assert_array_equal(np.asarray(getattr(kernel, name)), np.asarray(getattr(lapack, name)))
+    ok = np.isfinite(x0[:, 0])
+    assert np.all(np.asarray(kernel.success)[ok]) and int(kernel.status[3]) == Status.NONFINITE
+    np.testing.assert_allclose(np.asarray(kernel.y)[ok], np.asarray(lapack.y)[ok], rtol=0, atol=1e-12)
+
+
 def test_fixed_time_solution_and_cost_match_the_closed_form():
     """At tol 1e-6 on 41 nodes the whole interpolant and the cost are within 1e-6 of exact."""
     model = lq_problem()

@@ -76,6 +76,7 @@ class ChordNewton(AbstractBatchedIteration):
     chunked_lapack: bool = eqx.field(static=True)
     batch_chunk: int | None = eqx.field(static=True, default=None)
     update_chunk: int | None = eqx.field(static=True, default=None)
+    staircase_kernel: bool = eqx.field(static=True, default=False)
 
     # ---- per-path pieces, vmapped over the batch -----------------------------------------
     def residual(self, bvp: AbstractTwoPointBVP, tau, y, p, args) -> colloc.Residual:
@@ -98,10 +99,11 @@ class ChordNewton(AbstractBatchedIteration):
 
     def _factor_row(self, bvp, tau, y, p, args, res) -> staircase.StaircaseLU:
         blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
-        return staircase.factor(blocks, self.chunked_lapack)
+        return staircase.factor(blocks, self.chunked_lapack, self.staircase_kernel)
 
     def _substitute_row(self, bvp, lu, res):
-        return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params), chunked=self.chunked_lapack)
+        return staircase.solve(lu, *colloc.residual_vector(res, bvp.n_params), chunked=self.chunked_lapack,
+                               kernel=self.staircase_kernel)
 
     def converged(self, bvp: AbstractTwoPointBVP, tau, res):
         """Return (newton_residual, bc_residual, converged, finite), each (B,)."""

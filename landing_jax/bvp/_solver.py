@@ -22,6 +22,7 @@ from .._tree import where_batch as _where
 from . import _collocation as colloc
 from . import _mesh as mesh
 from . import _staircase as staircase
+from ._kernel import default_kernel
 from ._newton import ChordNewton, NewtonState
 from ._problem import AbstractTwoPointBVP
 from ._solution import BVPSolution
@@ -79,6 +80,10 @@ class CollocationSolver(AbstractBatchedIteration):
       rows that ask for them only, this many at a time (`landing_jax._chunked.update_rows`);
       None computes them for the whole batch, vmapped, and keeps the rows' old ones where not
       asked for (the parallelism of a GPU); "auto" (the default) is 4 on CPU, None on others.
+    - `staircase_kernel`: factorise and substitute with the compiled CPU kernels
+      (`landing_jax.bvp._kernel`: the same elimination, one call per batch instead of a scan of
+      small LAPACK calls); "auto" (the default) uses them on a CPU backend when they are
+      installed, the jnp/LAPACK path elsewhere. The answers agree to rounding.
 
     `solve` is the entry point. `init`, `step` and `terminate` are its mesh rounds, a batched
     iteration (`landing_jax._iterative`) whose every step runs `newton`, itself one.
@@ -102,13 +107,15 @@ class CollocationSolver(AbstractBatchedIteration):
     chunked_lapack: bool = eqx.field(static=True, default=False)
     batch_chunk: int | None | str = eqx.field(static=True, default=None)
     update_chunk: int | None | str = eqx.field(static=True, default="auto")
+    staircase_kernel: bool | str = eqx.field(static=True, default="auto")
 
     @property
     def newton(self) -> ChordNewton:
         """The Newton method of every round, with this solver's options."""
         options = {f.name: getattr(self, f.name) for f in dataclasses.fields(ChordNewton)}
         return ChordNewton(**{**options, "batch_chunk": default_chunk(self.batch_chunk),
-                              "update_chunk": default_chunk(self.update_chunk)})
+                              "update_chunk": default_chunk(self.update_chunk),
+                              "staircase_kernel": default_kernel(self.staircase_kernel)})
 
     def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
         res = self.newton.residual(bvp, tau, y, p, args)
@@ -213,7 +220,7 @@ class CollocationSolver(AbstractBatchedIteration):
         block = lambda *shape: jax.ShapeDtypeStruct((batch,) + shape, y.dtype)
         blocks = colloc.JacobianBlocks(bc_left=block(n_left, m), left=block(n_nodes - 1, m, m),
                                        right=block(n_nodes - 1, m, m), bc_right=block(m - n_left, m))
-        shapes = jax.eval_shape(jax.vmap(lambda b: staircase.factor(b, self.chunked_lapack)), blocks)
+        shapes = jax.eval_shape(jax.vmap(staircase.factor), blocks)  # the same for every backend
         return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     def _check(self, bvp, tau, y, p):

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Float, Int
 
-from . import _lapack
+from . import _kernel, _lapack
 from ._collocation import JacobianBlocks
 
 
@@ -66,12 +66,16 @@ _PLAIN = _Ops(lax.linalg.lu, _plain_lower_unit_solve, _plain_upper_solve)
 _CHUNKED = _Ops(_lapack.lu, _lapack.lower_unit_solve, _lapack.upper_solve)
 
 
-def factor(blocks: JacobianBlocks, chunked: bool = False) -> StaircaseLU:
+def factor(blocks: JacobianBlocks, chunked: bool = False, kernel: bool = False) -> StaircaseLU:
     """Return the LU factors of the staircase matrix `blocks` (one path).
 
     `chunked=True` makes the batched LAPACK calls of a vmapped factorisation small enough to
-    be safe on several host devices (`landing_jax.bvp._lapack`); it cannot be differentiated.
+    be safe on several host devices (`landing_jax.bvp._lapack`); `kernel=True` runs the same
+    elimination as one compiled CPU call (`landing_jax.bvp._kernel`, no LAPACK call). Neither
+    can be differentiated.
     """
+    if kernel:
+        return StaircaseLU(*_kernel.factor(blocks))
     ops = _CHUNKED if chunked else _PLAIN
     q_a, m = blocks.bc_left.shape
 
@@ -96,9 +100,12 @@ def solve(
     b_interior: Float[Array, "N-1 m"],
     b_right: Float[Array, " qb"],
     chunked: bool = False,
+    kernel: bool = False,
 ) -> Float[Array, "N m"]:
     """Return z (N, m) solving the factorised staircase system for one right-hand side
-    (`chunked` as for `factor`)."""
+    (`chunked` and `kernel` as for `factor`; either factorisation works with either solve)."""
+    if kernel:
+        return _kernel.solve(lu, b_left, b_interior, b_right)
     ops = _CHUNKED if chunked else _PLAIN
     m = lu.final_lu.shape[0]
 

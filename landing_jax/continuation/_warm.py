@@ -247,7 +247,7 @@ def _tangent(solver: CollocationSolver, bvp: PontryaginBVP, lu, dx, n_nodes: int
     n = bvp.n_state
     zero = jnp.zeros((n_nodes - 1, n + bvp.n_params), dx.dtype)
     dz = staircase.solve(lu, dx, zero, jnp.zeros(n + bvp.n_params - bvp.n_left, dx.dtype),
-                         chunked=solver.chunked_lapack)
+                         chunked=solver.chunked_lapack, kernel=solver.newton.staircase_kernel)
     return dz[:, :n], dz[0, n:]
 
 

@@ -141,6 +141,9 @@ class LandingPipeline(eqx.Module):
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
+    - `staircase_kernel`: `CollocationSolver(staircase_kernel=)` of every solver (the compiled
+      CPU kernels of the factorisations and substitutions; "auto", the default: where installed,
+      on CPU).
     - `chunked_lapack`: the solvers' batched LAPACK calls run in sub-batches of a few
       matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
       with whole-batch calls their programs can deadlock in XLA's CPU backend.
@@ -181,12 +184,13 @@ class LandingPipeline(eqx.Module):
     chunked_lapack: bool = eqx.field(static=True, default=False)
     batch_chunk: int | None | str = eqx.field(static=True, default=None)
     update_chunk: int | None | str = eqx.field(static=True, default="auto")
+    staircase_kernel: bool | str = eqx.field(static=True, default="auto")
 
     @property
     def _solver_options(self) -> dict:
         """The options that every solver of the pipeline shares."""
         return dict(chunked_lapack=self.chunked_lapack, batch_chunk=self.batch_chunk,
-                    update_chunk=self.update_chunk)
+                    update_chunk=self.update_chunk, staircase_kernel=self.staircase_kernel)
 
     def __check_init__(self):
         if self.yaw_wrap not in ("none", "predictor", "all"):
