@@ -3,11 +3,12 @@
     python experiments/profile_solver.py 256 101     # batch, mesh nodes
 
 Problems as in bench_solver.py. Prints ms per path for the residual, the Jacobian blocks (exact
-and averaged midpoints), the staircase factorisation, one chord solve (each vmapped over the
-whole batch), then the solver's own pieces (Jacobian blocks with averaged midpoints and their
-factorisation in one, and one substitution) with the whole batch vmapped and in chunks of 4 rows
-(`batch_chunk`), and whole solves with several solver options (with their mean iterations,
-factorisations and success).
+and averaged midpoints), the staircase factorisation and one chord solve (each vmapped over the
+whole batch; jnp/LAPACK, then the compiled kernels), then the solver's own pieces (Jacobian
+blocks with averaged midpoints and their factorisation in one, and one substitution) with the
+whole batch vmapped and in chunks of 4 rows (`batch_chunk`), with and without the kernels, and
+whole solves with several solver options (with their mean iterations, factorisations and
+success).
 """
 import sys
 import time
@@ -60,20 +61,23 @@ timeit("jacobian avg", lambda tau, y, p, a, r: jax.vmap(lambda *z: colloc.jacobi
 lu = timeit("factor", jax.vmap(st.factor), blocks)
 z = timeit("solve", lambda lu, r: jax.vmap(lambda lu_i, rr: st.solve(lu_i, *colloc.residual_vector(rr, 0)))(lu, r),
            lu, res)
-# The batch-last layout: the factors regrouped once per factorisation, substitutions as
-# column sweeps over the batch axis.
-blu = timeit("factor_batch (factor + regroup)", st.factor_batch, blocks)
-z_b = timeit("solve_batch", lambda lu, r: st.solve_batch(lu, *jax.vmap(lambda rr: colloc.residual_vector(rr, 0))(r)),
-             blu, res)
-print(f"   solve_batch - solve: max abs {float(jnp.max(jnp.abs(z_b - z))):.2e}, "
+# The compiled kernels (landing_jax.bvp._kernel): the same factors and solutions.
+lu_k = timeit("factor, compiled kernel", jax.vmap(lambda b: st.factor(b, kernel=True)), blocks)
+kernel_solve = lambda lu_i, rr: st.solve(lu_i, *colloc.residual_vector(rr, 0), kernel=True)
+z_k = timeit("solve, compiled kernel", lambda lu, r: jax.vmap(kernel_solve)(lu, r), lu_k, res)
+factor_diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(lu_k), jax.tree.leaves(lu)))
+print(f"   kernel - jnp: factors max abs {factor_diff:.2e}, solution max abs {float(jnp.max(jnp.abs(z_k - z))):.2e}, "
       f"max |z| {float(jnp.max(jnp.abs(z))):.2e}")
 for chunk in (None, 4):
-    newton = CollocationSolver(batch_chunk=chunk).newton
-    lu_c = timeit(f"solver's jacobian avg + factor, batch_chunk={chunk}",
-                  lambda tau, y, p, a, r: newton.factor(bvp, tau, y, p, a, r), tau, y, p, args, res)
-    timeit(f"solver's substitution, batch_chunk={chunk}", lambda lu, r: newton.substitute(bvp, lu, r), lu_c, res)
+    for kernel in (False, True):
+        newton = CollocationSolver(batch_chunk=chunk, staircase_kernel=kernel).newton
+        lu_c = timeit(f"solver's jacobian avg + factor, batch_chunk={chunk}, kernel={kernel}",
+                      lambda tau, y, p, a, r: newton.factor(bvp, tau, y, p, a, r), tau, y, p, args, res)
+        timeit(f"solver's substitution, batch_chunk={chunk}, kernel={kernel}",
+               lambda lu, r: newton.substitute(bvp, lu, r), lu_c, res)
 for kw in [dict(max_mesh_refinements=0), dict(max_mesh_refinements=0, adapt_initial_mesh=True),
-           dict(adapt_initial_mesh=True), dict(adapt_initial_mesh=True, exact_midpoint_jacobian=False)]:
+           dict(adapt_initial_mesh=True), dict(adapt_initial_mesh=True, staircase_kernel=False),
+           dict(adapt_initial_mesh=True, exact_midpoint_jacobian=False)]:
     s = CollocationSolver(tol=1e-3, **kw)
     sol = timeit(str(kw), lambda *a: s.solve(bvp, *a), tau, y, p, args)
     print("   it", float(sol.iterations.mean()), "jac", float(sol.jacobians.mean()), "succ", float(sol.success.mean()))

@@ -5,6 +5,7 @@
 # with `jax.config.update("jax_enable_x64", True)`. float32 arrays run in single precision.
 
 from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor, validation
+from ._devices import use_host_devices
 from ._status import Status, status_messages
 from .pipeline import (
     LandingPipeline,
@@ -31,6 +32,7 @@ __all__ = [
     "solve_verified",
     "status_messages",
     "tf_predictor",
+    "use_host_devices",
     "validation",
     "Verification",
     "VerifiedLanding",

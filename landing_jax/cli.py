@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._devices import use_host_devices
+
 SOLUTION_KEYS = ("x0", "success", "status", "tf", "cost", "t", "x", "lam", "u", "thrust",
                  "cost_to_go", "in_initial_set", "error", "iterations", "homotopy_steps", "candidate",
                  "fast_path")
@@ -271,28 +273,18 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_compilation_cache_dir", str(path))
 
 
-def _use_host_devices(environ=os.environ) -> None:
-    """Split CPU work over LANDING_JAX_HOST_DEVICES=D host devices (default 1: off), for
-    `landing_jax.solve` to shard its batch over. Must run before JAX starts its backends; an
-    XLA_FLAGS that already sets a count is left alone.
-
-    Several host devices run the solvers with `chunked_lapack` (whole-batch LAPACK calls of
-    two devices' programs can deadlock). Off by default: one device already keeps both cores
-    partly busy (XLA and LAPACK split large operations over its thread pool), and two devices
-    measured only a little faster (docs/results.md)."""
-    flags = environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" in flags:
-        return
-    count = environ.get("LANDING_JAX_HOST_DEVICES")
-    count = int(count) if count else 1
-    if count > 1:
-        environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+def _use_host_devices(environ=os.environ) -> int:
+    """The experiments' device set-up: LANDING_JAX_HOST_DEVICES=D host devices, default 1 (so
+    that their numbers compare with earlier runs); `use_host_devices` with that count."""
+    text = environ.get("LANDING_JAX_HOST_DEVICES", "").strip()
+    return use_host_devices(int(text) if text else 1, environ)
 
 
 def run() -> int:
-    """The entry point of `python -m landing_jax` and `landing-jax`: `main`, on the host devices
-    that LANDING_JAX_HOST_DEVICES asks for (`_use_host_devices`)."""
-    _use_host_devices()
+    """The entry point of `python -m landing_jax` and `landing-jax`: `main`, with one host
+    device per usable core (`use_host_devices`: LANDING_JAX_HOST_DEVICES=D sets another count,
+    1 turns it off), over which `solve` shards its batches (docs/results.md, "Host devices")."""
+    use_host_devices()
     return main()
 
 

@@ -113,6 +113,27 @@ def test_the_cli_keeps_compiled_programs_between_runs_unless_told_otherwise(tmp_
                                   "LANDING_JAX_CACHE_DIR": str(tmp_path / "c")}) is None
 
 
+def test_the_cli_splits_the_cpu_into_one_host_device_per_core_unless_told_otherwise():
+    # `python -m landing_jax` calls use_host_devices() before JAX starts (environments here
+    # are plain dicts, so nothing of this process changes).
+    from landing_jax import use_host_devices
+    from landing_jax._devices import usable_cores
+
+    flag = "--xla_force_host_platform_device_count"
+    env = {}
+    assert use_host_devices(environ=env) == usable_cores()
+    assert env.get("XLA_FLAGS", "") == (f"{flag}={usable_cores()}" if usable_cores() > 1 else "")
+    env = {"LANDING_JAX_HOST_DEVICES": "3", "XLA_FLAGS": "--xla_dump_to=/tmp/d"}
+    assert use_host_devices(environ=env) == 3 and env["XLA_FLAGS"] == f"--xla_dump_to=/tmp/d {flag}=3"
+    env = {"LANDING_JAX_HOST_DEVICES": "1"}
+    assert use_host_devices(environ=env) == 1 and "XLA_FLAGS" not in env
+    # a count the user gave XLA is left as it is
+    env = {"XLA_FLAGS": f"{flag}=5", "LANDING_JAX_HOST_DEVICES": "2"}
+    assert use_host_devices(environ=env) == 5 and env["XLA_FLAGS"] == f"{flag}=5"
+    with pytest.raises(ValueError, match="at least 1"):
+        use_host_devices(0, environ={})
+
+
 def test_rotated_yaw_candidates_are_chosen_on_the_command_line():
     from landing_jax.cli import UsageError, _rotated_yaw
     from landing_jax.pipeline._pipeline import ROTATED_YAW

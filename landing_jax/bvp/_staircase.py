@@ -9,10 +9,10 @@ every row with a nonzero in the column, so this is Gaussian elimination with par
 the whole matrix, in O(N m^3) time. Unlike condensing or shooting-style elimination it stays
 stable for Hamiltonian systems, which grow in both time directions.
 
-A factorisation is kept and reused for many right-hand sides (chord Newton steps). For a batch,
-`factor_batch` stores the factors with the batch as the last (vector) axis and `solve_batch`
-runs the substitutions as unrolled column sweeps over that axis: each operation then works on a
-whole batch at once, which on CPU is several times faster than per-path triangular-solve calls.
+A factorisation is kept and reused for many right-hand sides (chord Newton steps). On a CPU the
+solvers run both steps as compiled kernels (`_kernel`, `kernel=True`), the same elimination in
+one call per batch; this jnp/LAPACK version is the portable one, the GPU's, and the one JAX
+differentiates (`_implicit`).
 """
 
 from collections.abc import Callable
@@ -132,127 +132,3 @@ def solve(
 
     _, z = lax.scan(backward, z_last, (lu.panel_lu, lu.upper_right, tops), reverse=True)
     return jnp.concatenate([z, z_last[None]], axis=0)
-
-
-class BatchedStaircaseLU(eqx.Module):
-    """The factors of B staircase matrices, laid out for `solve_batch`: the batch is the last
-    (vector) axis and every matrix is stored column by column, `a[..., k, i, b] = A_b[i, k]`,
-    so that each substitution step reads one contiguous slab."""
-
-    perm: Int[Array, "N-1 qa+m B"]
-    lower: Float[Array, "N-1 m m B"]  # strictly lower part of L11, columns first
-    lower_bottom: Float[Array, "N-1 m qa B"]  # L21, columns first
-    upper_strict: Float[Array, "N-1 m m B"]  # strictly upper part of U, columns first
-    upper_inv_diag: Float[Array, "N-1 m B"]
-    upper_right: Float[Array, "N-1 m m B"]  # columns first
-    final_perm: Int[Array, "m B"]
-    final_lower: Float[Array, "m m B"]
-    final_upper_strict: Float[Array, "m m B"]
-    final_inv_diag: Float[Array, "m B"]
-    min_pivot_ratio: Float[Array, " B"]
-
-    def select(self, mask, other: "BatchedStaircaseLU") -> "BatchedStaircaseLU":
-        """Return, per path, these factors where `mask` (B,) is True and `other`'s elsewhere."""
-        import jax
-
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(mask, a, b), self, other)
-
-
-def _split_lu(lu):
-    m = lu.shape[-1]
-    square = lu[..., :m, :]
-    lower = jnp.tril(square, -1)
-    upper_strict = jnp.triu(square, 1)
-    diag = jnp.diagonal(square, axis1=-2, axis2=-1)
-    return lower, upper_strict, 1.0 / diag, diag
-
-
-def _columns_batch_last(a):
-    """(B, ..., rows, cols) -> (..., cols, rows, B)."""
-    return jnp.moveaxis(jnp.swapaxes(a, -1, -2), 0, -1)
-
-
-def factor_batch(blocks: JacobianBlocks) -> BatchedStaircaseLU:
-    """Return the factors of a batch of staircase matrices (`blocks` leaves have a leading B axis)."""
-    import jax
-
-    lu = jax.vmap(factor)(blocks)
-    m = lu.final_lu.shape[-1]
-    lower, upper_strict, inv_diag, diag = _split_lu(lu.panel_lu)
-    f_lower, f_upper, f_inv, f_diag = _split_lu(lu.final_lu)
-    all_diag = jnp.abs(jnp.concatenate([diag.reshape(diag.shape[0], -1), f_diag], axis=1))
-    ratio = jnp.min(all_diag, axis=1) / jnp.maximum(jnp.max(all_diag, axis=1), jnp.finfo(diag.dtype).tiny)
-    last = lambda a: jnp.moveaxis(a, 0, -1)  # noqa: E731
-    return BatchedStaircaseLU(
-        perm=last(lu.panel_perm),
-        lower=_columns_batch_last(lower),
-        lower_bottom=_columns_batch_last(lu.panel_lu[:, :, m:, :]),
-        upper_strict=_columns_batch_last(upper_strict),
-        upper_inv_diag=last(inv_diag),
-        upper_right=_columns_batch_last(lu.upper_right),
-        final_perm=last(lu.final_perm),
-        final_lower=_columns_batch_last(f_lower),
-        final_upper_strict=_columns_batch_last(f_upper),
-        final_inv_diag=last(f_inv),
-        min_pivot_ratio=ratio,
-    )
-
-
-def _matvec(columns, v):
-    """Return A v for A stored columns first (k, i, B) and v (k, B)."""
-    out = columns[0] * v[0]
-    for k in range(1, v.shape[0]):
-        out = out + columns[k] * v[k]
-    return out
-
-
-def _forward_sweep(lower, t):
-    """Solve (I + lower) x = t; lower strictly lower, columns first (m, m, B); t (m, B)."""
-    for k in range(t.shape[0] - 1):
-        t = t - lower[k] * t[k]
-    return t
-
-
-def _backward_sweep(upper_strict, inv_diag, t):
-    """Solve (diag + upper_strict) x = t; upper_strict columns first (m, m, B); t (m, B).
-
-    Row k is final when column k is eliminated (later steps touch rows < k only), so the
-    division by the diagonal is applied once at the end.
-    """
-    for k in reversed(range(1, t.shape[0])):
-        t = t - upper_strict[k] * (t[k] * inv_diag[k])
-    return t * inv_diag
-
-
-def solve_batch(
-    lu: BatchedStaircaseLU,
-    b_left: Float[Array, "B qa"],
-    b_interior: Float[Array, "B N-1 m"],
-    b_right: Float[Array, "B qb"],
-) -> Float[Array, "B N m"]:
-    """Return z (B, N, m) solving each factorised staircase system of the batch."""
-    m = lu.final_lower.shape[0]
-
-    def forward(carry, panel):
-        perm, lower, lower_bottom, b = panel
-        s = jnp.take_along_axis(jnp.concatenate([carry, b], axis=0), perm, axis=0)
-        top = _forward_sweep(lower, s[:m])
-        return s[m:] - _matvec(lower_bottom, top), top
-
-    carry, tops = lax.scan(
-        forward, b_left.T, (lu.perm, lu.lower, lu.lower_bottom, jnp.moveaxis(b_interior, 0, -1))
-    )
-    rhs = jnp.take_along_axis(jnp.concatenate([carry, b_right.T], axis=0), lu.final_perm, axis=0)
-    z_last = _backward_sweep(
-        lu.final_upper_strict, lu.final_inv_diag, _forward_sweep(lu.final_lower, rhs)
-    )
-
-    def backward(z_next, panel):
-        upper_strict, inv_diag, upper_right, top = panel
-        z = _backward_sweep(upper_strict, inv_diag, top - _matvec(upper_right, z_next))
-        return z, z
-
-    _, z = lax.scan(
-        backward, z_last, (lu.upper_strict, lu.upper_inv_diag, lu.upper_right, tops), reverse=True
-    )
-    return jnp.moveaxis(jnp.concatenate([z, z_last[None]], axis=0), -1, 0)
