@@ -12,6 +12,7 @@ from landing_jax.bvp import JacobianBlocks, hermite_evaluate, jacobian, residual
 from landing_jax.bvp import _kernel as staircase_kernel
 from landing_jax.bvp import staircase_factor as factor
 from landing_jax.bvp import staircase_solve as solve
+from landing_jax.bvp._staircase import factor_collocation
 from landing_jax.models import LQLanding
 from landing_jax.ocp import LandingArgs, PontryaginBVP
 
@@ -196,6 +197,33 @@ def test_collocation_jacobian_equals_jacfwd_of_the_residual(rng, case):
     close(blocks.bc_right[:, :n], jac_y[last:, (n_nodes - 1) * n :])
     close(blocks.bc_right[:, n:], jac_p[last:])
     assert np.abs(jac_p).max() > 0.1  # the parameter column is really exercised
+
+
+@pytest.mark.skipif(not staircase_kernel.available(), reason="the compiled kernels are not installed")
+@pytest.mark.parametrize("case", [_lq_free_time_case, _pendulum_free_time_case], ids=["lq", "pendulum"])
+@pytest.mark.parametrize("free_time", [True, False])
+def test_the_kernel_builds_the_averaged_midpoint_matrix_it_factorises(rng, case, free_time):
+    """`factor_collocation` (blocks built inside the kernel from the node Jacobians) gives the
+    factors of `jacobian(..., exact_midpoint=False)` on a non-uniform mesh, with and without
+    the t_f column, batched."""
+    rows = [case(rng) for _ in range(3)]
+    bvp = rows[0][0] if free_time else PontryaginBVP(rows[0][0].pmp.ocp, free_time=False)
+    n_nodes, n = rows[0][1].shape
+    tau = jnp.asarray(np.stack([np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.05, 0.95, n_nodes - 2)]))
+                                for _ in rows]))
+    y = jnp.asarray(np.stack([r[1] for r in rows]))
+    p = jnp.full((3, bvp.n_params), 1.7)
+    args = jax.tree.map(lambda *a: jnp.stack(a), *[r[2] for r in rows])
+
+    def plain(tau, y, p, args):
+        return factor(jacobian(bvp, tau, y, p, args, residual(bvp, tau, y, p, args), exact_midpoint=False))
+
+    expected = jax.jit(jax.vmap(plain))(tau, y, p, args)
+    fused = jax.jit(jax.vmap(lambda *a: factor_collocation(bvp, *a)))(tau, y, p, args)
+    np.testing.assert_array_equal(np.asarray(fused.panel_perm), np.asarray(expected.panel_perm))
+    for name in ("panel_lu", "upper_right", "final_lu"):
+        a, b = np.asarray(getattr(fused, name)), np.asarray(getattr(expected, name))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
 
 
 # ---- the Hermite interpolant ------------------------------------------------------------------

@@ -96,7 +96,7 @@ def jacobian(
     n, n_p = bvp.n_state, bvp.n_params
     dtype = y.dtype
     jac_fn = jax.vmap(bvp.rhs_jacobian, in_axes=(0, 0, None, None))
-    jy, jp = jac_fn(tau, y, p, args)  # (N, n, n), (N, n, n_p)
+    jy, jp, bc_left, bc_right = node_jacobians(bvp, tau, y, p, args)
     if exact_midpoint:
         tau_mid = 0.5 * (tau[1:] + tau[:-1])
         jy_mid, jp_mid = jac_fn(tau_mid, res.y_mid, p, args)
@@ -127,11 +127,14 @@ def jacobian(
         ],
         axis=-2,
     )
+    return JacobianBlocks(bc_left=bc_left, left=left, right=right, bc_right=bc_right)
+
+
+def node_jacobians(bvp: AbstractTwoPointBVP, tau: Float[Array, " N"], y: Float[Array, "N n"], p, args: PyTree):
+    """Return what `jacobian(..., exact_midpoint=False)` is built from: the RHS Jacobians at
+    the nodes, jy (N, n, n) and jp (N, n, n_p), and the boundary rows bc_left (n_left, m) and
+    bc_right (n_right, m)."""
+    jy, jp = jax.vmap(bvp.rhs_jacobian, in_axes=(0, 0, None, None))(tau, y, p, args)
     ja_y, ja_p = jax.jacfwd(bvp.bc_left, argnums=(0, 1))(y[0], p, args)
     jb_y, jb_p = jax.jacfwd(bvp.bc_right, argnums=(0, 1))(y[-1], p, args)
-    return JacobianBlocks(
-        bc_left=jnp.concatenate([ja_y, ja_p], axis=-1),
-        left=left,
-        right=right,
-        bc_right=jnp.concatenate([jb_y, jb_p], axis=-1),
-    )
+    return jy, jp, jnp.concatenate([ja_y, ja_p], axis=-1), jnp.concatenate([jb_y, jb_p], axis=-1)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 _LIBRARY = Path(__file__).with_name("_staircase_kernel.so")
-_TARGETS = {"factor": "StaircaseFactor", "solve": "StaircaseSolve"}
+_TARGETS = {"factor": "StaircaseFactor", "solve": "StaircaseSolve", "collocation": "StaircaseFactorCollocation"}
 _SUFFIX = {jnp.dtype(jnp.float64): "F64", jnp.dtype(jnp.float32): "F32"}
 
 
@@ -84,6 +84,24 @@ def factor(blocks):
     )
     call = jax.ffi.ffi_call(_target("factor", dtype), shapes, vmap_method="broadcast_all")
     return call(blocks.bc_left, blocks.left, blocks.right, blocks.bc_right)
+
+
+def factor_collocation(bc_left: Float[Array, "qa m"], jy: Float[Array, "N n n"], jp: Float[Array, "N n n_p"],
+                       tau: Float[Array, " N"], bc_right: Float[Array, "qb m"]):
+    """`factor`'s result for the collocation matrix of `_collocation.jacobian(...,
+    exact_midpoint=False)`, built inside the kernel from the RHS Jacobians at the nodes (no
+    block arrays in memory)."""
+    n_nodes, n, n_p = jp.shape[-3], jy.shape[-1], jp.shape[-1]
+    m, n_int, q_a, dtype = n + n_p, n_nodes - 1, bc_left.shape[-2], jy.dtype
+    shapes = (
+        jax.ShapeDtypeStruct((n_int, q_a + m, m), dtype),
+        jax.ShapeDtypeStruct((n_int, q_a + m), jnp.int32),
+        jax.ShapeDtypeStruct((n_int, m, m), dtype),
+        jax.ShapeDtypeStruct((m, m), dtype),
+        jax.ShapeDtypeStruct((m,), jnp.int32),
+    )
+    call = jax.ffi.ffi_call(_target("collocation", dtype), shapes, vmap_method="broadcast_all")
+    return call(bc_left, jy, jp, tau, bc_right)
 
 
 def solve(lu, b_left: Float[Array, " qa"], b_interior: Float[Array, "N-1 m"],

@@ -98,6 +98,8 @@ class ChordNewton(AbstractBatchedIteration):
         return update_rows(one, self.update_chunk, rows, old, lu, res)
 
     def _factor_row(self, bvp, tau, y, p, args, res) -> staircase.StaircaseLU:
+        if self.staircase_kernel and not self.exact_midpoint_jacobian:
+            return staircase.factor_collocation(bvp, tau, y, p, args)
         blocks = colloc.jacobian(bvp, tau, y, p, args, res, self.exact_midpoint_jacobian)
         return staircase.factor(blocks, self.chunked_lapack, self.staircase_kernel)
 

@@ -24,7 +24,7 @@ from jax import lax
 from jaxtyping import Array, Float, Int
 
 from . import _kernel, _lapack
-from ._collocation import JacobianBlocks
+from ._collocation import JacobianBlocks, node_jacobians
 
 
 class StaircaseLU(eqx.Module):
@@ -92,6 +92,14 @@ def factor(blocks: JacobianBlocks, chunked: bool = False, kernel: bool = False) 
     )
     final_lu, _, final_perm = ops.lu(jnp.concatenate([carry, blocks.bc_right], axis=0))
     return StaircaseLU(panel_lu, panel_perm, upper_right, final_lu, final_perm)
+
+
+def factor_collocation(bvp, tau, y, p, args) -> StaircaseLU:
+    """Return `factor(_collocation.jacobian(bvp, tau, y, p, args, res, exact_midpoint=False),
+    kernel=True)` (one path; to rounding), with the blocks built inside the compiled kernel
+    from the RHS Jacobians at the nodes: the block arrays are never stored."""
+    jy, jp, bc_left, bc_right = node_jacobians(bvp, tau, y, p, args)
+    return StaircaseLU(*_kernel.factor_collocation(bc_left, jy, jp, tau, bc_right))
 
 
 def solve(

@@ -16,6 +16,7 @@
 // `perm` is lax.linalg.lu's: row r of the permuted panel is row perm[r] of the unpermuted one.
 // The pivot is the first row of largest magnitude, as LAPACK's getrf picks it.
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <vector>
@@ -41,46 +42,87 @@ int64_t Leading(const Dims& dims, int trailing) {
 #define LANDING_JAX_CLONES
 #endif
 
-// LU with partial pivoting of the first `m` columns of the rows x width matrix `a` (row-major),
-// the row operations applied to all `width` columns. `perm` (rows) starts as the identity.
+// LU with partial pivoting of the rows x m matrix `a` (row-major), in place, with the same row
+// operations applied to the rows x m matrix whose row r is right[r] (none if `right` is null):
+// the panel [carry | 0; S | R] without copying it into one array. `perm` starts as the identity.
 template <typename T>
-inline void PartialLUImpl(T* a, int32_t* perm, int rows, int m, int width) {
+inline void PanelLUImpl(T* a, T* const* right, int32_t* perm, int rows, int m) {
   for (int r = 0; r < rows; ++r) perm[r] = r;
   for (int k = 0; k < m; ++k) {
     int p = k;
-    T best = std::abs(a[k * width + k]);
+    T best = std::abs(a[k * m + k]);
     for (int r = k + 1; r < rows; ++r) {
-      T v = std::abs(a[r * width + k]);
+      T v = std::abs(a[r * m + k]);
       if (v > best) { best = v; p = r; }
     }
     if (p != k) {
-      for (int c = 0; c < width; ++c) std::swap(a[k * width + c], a[p * width + c]);
+      for (int c = 0; c < m; ++c) std::swap(a[k * m + c], a[p * m + c]);
+      if (right) for (int c = 0; c < m; ++c) std::swap(right[k][c], right[p][c]);
       std::swap(perm[k], perm[p]);
     }
-    const T pivot = a[k * width + k];
+    const T pivot = a[k * m + k];
     // A zero pivot means a zero column below it: nothing to eliminate, and as in LAPACK's getrf
     // the factors stay finite with a zero on U's diagonal (min_pivot_ratio() then says 0).
     if (pivot == T(0)) continue;
     const T inverse = T(1) / pivot;  // as LAPACK's getf2 scales the column
-    const T* row_k = a + k * width;
+    const T* __restrict row_k = a + k * m;
+    const T* __restrict right_k = right ? right[k] : nullptr;
     for (int r = k + 1; r < rows; ++r) {
-      T* row_r = a + r * width;
+      T* __restrict row_r = a + r * m;
       const T l = row_r[k] * inverse;
       row_r[k] = l;
       if (l == T(0)) continue;
-      T* __restrict y = row_r + k + 1;
-      const T* __restrict x = row_k + k + 1;
-      for (int c = 0; c < width - k - 1; ++c) y[c] -= l * x[c];
+      for (int c = k + 1; c < m; ++c) row_r[c] -= l * row_k[c];
+      if (right_k) {
+        T* __restrict right_r = right[r];
+        for (int c = 0; c < m; ++c) right_r[c] -= l * right_k[c];
+      }
     }
   }
 }
 
-LANDING_JAX_CLONES void PartialLU(double* a, int32_t* perm, int rows, int m, int width) {
-  PartialLUImpl(a, perm, rows, m, width);
+LANDING_JAX_CLONES void PanelLU(double* a, double* const* right, int32_t* perm, int rows, int m) {
+  PanelLUImpl(a, right, perm, rows, m);
 }
-LANDING_JAX_CLONES void PartialLU(float* a, int32_t* perm, int rows, int m, int width) {
-  PartialLUImpl(a, perm, rows, m, width);
+LANDING_JAX_CLONES void PanelLU(float* a, float* const* right, int32_t* perm, int rows, int m) {
+  PanelLUImpl(a, right, perm, rows, m);
 }
+
+// The elimination of one path. `panel(k, s, r)` writes the m x m blocks S_k and R_k
+// (row-major) to s and r; the factors go to the outputs of that path.
+template <typename T, typename Panel>
+void FactorPath(const T* bc_left, const T* bc_right, Panel panel, T* lu_out, int32_t* perm_out, T* ur_out,
+                T* final_lu, int32_t* final_perm, int n_int, int m, int q, std::vector<T>& carry,
+                std::vector<T>& next, std::vector<T>& r_k, std::vector<T*>& right_rows) {
+  const int rows = q + m;
+  std::copy_n(bc_left, q * m, carry.data());
+  for (int k = 0; k < n_int; ++k) {
+    // Left part [carry; S_k] in the output panel; right part [0; R_k]: its first m rows are
+    // the output L11^-1 (P R)_top, the last q the Schur complement, the next carry.
+    T* lu_k = lu_out + k * rows * m;
+    T* ur_k = ur_out + k * m * m;
+    std::copy_n(carry.data(), q * m, lu_k);
+    panel(k, lu_k + q * m, r_k.data());
+    for (int r = 0; r < rows; ++r) right_rows[r] = r < m ? ur_k + r * m : next.data() + (r - m) * m;
+    for (int r = 0; r < rows; ++r) {
+      if (r < q) std::fill_n(right_rows[r], m, T(0));
+      else std::copy_n(r_k.data() + (r - q) * m, m, right_rows[r]);
+    }
+    PanelLU(lu_k, right_rows.data(), perm_out + k * rows, rows, m);
+    std::swap(carry, next);
+  }
+  // The last m x m block: the carried rows over bc_right.
+  std::copy_n(carry.data(), q * m, final_lu);
+  std::copy_n(bc_right, (m - q) * m, final_lu + q * m);
+  PanelLU(final_lu, static_cast<T* const*>(nullptr), final_perm, m, m);
+}
+
+template <typename T>
+struct Scratch {
+  std::vector<T> carry, next, r_k;
+  std::vector<T*> right_rows;
+  Scratch(int m, int q) : carry(q * m), next(q * m), r_k(m * m), right_rows(q + m) {}
+};
 
 template <ffi::DataType D>
 ffi::Error Factor(ffi::Buffer<D> bc_left, ffi::Buffer<D> left, ffi::Buffer<D> right, ffi::Buffer<D> bc_right,
@@ -94,51 +136,115 @@ ffi::Error Factor(ffi::Buffer<D> bc_left, ffi::Buffer<D> left, ffi::Buffer<D> ri
   const int m = static_cast<int>(ld[ld.size() - 1]);
   const int n_int = static_cast<int>(ld[ld.size() - 3]);
   const int q = static_cast<int>(qd[qd.size() - 2]);
-  const int64_t batch = Leading(ld, 3);
-  const int rows = q + m, width = 2 * m;
-  std::vector<T> work(static_cast<size_t>(rows) * width), carry(static_cast<size_t>(q) * m);
-  std::vector<int32_t> perm(rows);
-  for (int64_t b = 0; b < batch; ++b) {
+  const int rows = q + m;
+  Scratch<T> w(m, q);
+  for (int64_t b = 0, batch = Leading(ld, 3); b < batch; ++b) {
     const T* s_all = left.typed_data() + b * n_int * m * m;
     const T* r_all = right.typed_data() + b * n_int * m * m;
-    T* lu_out = panel_lu->typed_data() + b * n_int * rows * m;
-    int32_t* perm_out = panel_perm->typed_data() + b * n_int * rows;
-    T* ur_out = upper_right->typed_data() + b * n_int * m * m;
-    const T* bcl = bc_left.typed_data() + b * q * m;
-    for (int i = 0; i < q * m; ++i) carry[i] = bcl[i];
-    for (int k = 0; k < n_int; ++k) {
-      // [carry | 0; S_k | R_k], (q + m) x 2m.
-      for (int r = 0; r < q; ++r)
-        for (int c = 0; c < m; ++c) {
-          work[r * width + c] = carry[r * m + c];
-          work[r * width + m + c] = T(0);
-        }
-      const T* s = s_all + k * m * m;
-      const T* rr = r_all + k * m * m;
-      for (int r = 0; r < m; ++r)
-        for (int c = 0; c < m; ++c) {
-          work[(q + r) * width + c] = s[r * m + c];
-          work[(q + r) * width + m + c] = rr[r * m + c];
-        }
-      PartialLU(work.data(), perm.data(), rows, m, width);
-      // Left part: packed L and U. Right part: rows < m are L11^-1 (P R)_top, the others the
-      // Schur complement (P R)_bot - L21 L11^-1 (P R)_top: the next carry.
-      T* lu_k = lu_out + k * rows * m;
-      for (int r = 0; r < rows; ++r)
-        for (int c = 0; c < m; ++c) lu_k[r * m + c] = work[r * width + c];
-      T* ur_k = ur_out + k * m * m;
-      for (int r = 0; r < m; ++r)
-        for (int c = 0; c < m; ++c) ur_k[r * m + c] = work[r * width + m + c];
-      for (int r = 0; r < q; ++r)
-        for (int c = 0; c < m; ++c) carry[r * m + c] = work[(m + r) * width + m + c];
-      for (int r = 0; r < rows; ++r) perm_out[k * rows + r] = perm[r];
+    auto panel = [&](int k, T* s, T* r) {
+      std::copy_n(s_all + k * m * m, m * m, s);
+      std::copy_n(r_all + k * m * m, m * m, r);
+    };
+    FactorPath(bc_left.typed_data() + b * q * m, bc_right.typed_data() + b * (m - q) * m, panel,
+               panel_lu->typed_data() + b * n_int * rows * m, panel_perm->typed_data() + b * n_int * rows,
+               upper_right->typed_data() + b * n_int * m * m, final_lu->typed_data() + b * m * m,
+               final_perm->typed_data() + b * m, n_int, m, q, w.carry, w.next, w.r_k, w.right_rows);
+  }
+  return ffi::Error::Success();
+}
+
+// out (n x n) = a (n x n) b (n x n), row-major: the inner loop runs along rows of b and out.
+template <typename T>
+inline void MatMul(const T* __restrict a, const T* __restrict b, T* __restrict out, int n, int cols) {
+  std::fill_n(out, n * cols, T(0));
+  for (int i = 0; i < n; ++i)
+    for (int k = 0; k < n; ++k) {
+      const T aik = a[i * n + k];
+      if (aik == T(0)) continue;
+      for (int j = 0; j < cols; ++j) out[i * cols + j] += aik * b[k * cols + j];
     }
-    // The last m x m block: the carried rows over bc_right.
-    T* fin = final_lu->typed_data() + b * m * m;
-    const T* bcr = bc_right.typed_data() + b * (m - q) * m;
-    for (int i = 0; i < q * m; ++i) fin[i] = carry[i];
-    for (int i = 0; i < (m - q) * m; ++i) fin[q * m + i] = bcr[i];
-    PartialLU(fin, final_perm->typed_data() + b * m, m, m, m);
+}
+
+// The collocation blocks of `_collocation.jacobian(..., exact_midpoint=False)` for interval k,
+// from the RHS Jacobians at its nodes (jy: n x n, jp: n x n_p each): with J_m = (J_k + J_k+1) / 2,
+//   S = [-I - h/6 (J_k + 4 J_m (I/2 + h J_k / 8)),  -h/6 (jp_k + 4 dp_m + jp_k+1);  0, -I_p]
+//   R = [ I - h/6 (J_k+1 + 4 J_m (I/2 - h J_k+1 / 8)),  0;                          0,  I_p]
+//   dp_m = jp_m - h/8 J_m (jp_k+1 - jp_k).
+template <typename T>
+LANDING_JAX_CLONES void CollocationPanel(const T* jy0, const T* jy1, const T* jp0, const T* jp1, T h, int n, int n_p,
+                                         T* s, T* r, T* work) {
+  const int m = n + n_p;
+  T* jm = work;                  // n x n
+  T* a = jm + n * n;             // n x n
+  T* prod = a + n * n;           // n x n
+  T* dp = prod + n * n;          // n x n_p
+  T* dprod = dp + n * n_p;       // n x n_p
+  for (int i = 0; i < n * n; ++i) jm[i] = T(0.5) * (jy1[i] + jy0[i]);
+  std::fill_n(s, m * m, T(0));
+  std::fill_n(r, m * m, T(0));
+  for (int side = 0; side < 2; ++side) {
+    const T* jy = side == 0 ? jy0 : jy1;
+    const T sign = side == 0 ? T(1) : T(-1);
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n; ++j) a[i * n + j] = (i == j ? T(0.5) : T(0)) + sign * (T(0.125) * h) * jy[i * n + j];
+    MatMul(jm, a, prod, n, n);
+    T* out = side == 0 ? s : r;
+    const T diag = side == 0 ? T(-1) : T(1);
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n; ++j)
+        out[i * m + j] = (i == j ? diag : T(0)) - h / T(6) * (jy[i * n + j] + T(4) * prod[i * n + j]);
+  }
+  if (n_p > 0) {
+    for (int i = 0; i < n * n_p; ++i) dp[i] = jp1[i] - jp0[i];
+    MatMul(jm, dp, dprod, n, n_p);
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < n_p; ++j) {
+        const T jp_m = T(0.5) * (jp1[i * n_p + j] + jp0[i * n_p + j]);
+        const T dp_m = jp_m - T(0.125) * h * dprod[i * n_p + j];
+        s[i * m + n + j] = -h / T(6) * (jp0[i * n_p + j] + T(4) * dp_m + jp1[i * n_p + j]);
+      }
+    for (int j = 0; j < n_p; ++j) {
+      s[(n + j) * m + n + j] = T(-1);
+      r[(n + j) * m + n + j] = T(1);
+    }
+  }
+}
+
+// `Factor` of the collocation matrix built from the node Jacobians (`CollocationPanel`):
+//   bc_left (B, q, m), jy (B, N, n, n), jp (B, N, n, n_p), tau (B, N), bc_right (B, m - q, m).
+template <ffi::DataType D>
+ffi::Error FactorCollocation(ffi::Buffer<D> bc_left, ffi::Buffer<D> jy, ffi::Buffer<D> jp, ffi::Buffer<D> tau,
+                             ffi::Buffer<D> bc_right, ffi::ResultBuffer<D> panel_lu,
+                             ffi::ResultBuffer<ffi::S32> panel_perm, ffi::ResultBuffer<D> upper_right,
+                             ffi::ResultBuffer<D> final_lu, ffi::ResultBuffer<ffi::S32> final_perm) {
+  using T = ffi::NativeType<D>;
+  auto yd = jy.dimensions();
+  auto pd = jp.dimensions();
+  auto qd = bc_left.dimensions();
+  if (yd.size() < 3 || pd.size() < 3 || qd.size() < 2)
+    return ffi::Error::InvalidArgument("staircase_factor_collocation: bad ranks");
+  const int n = static_cast<int>(yd[yd.size() - 1]);
+  const int n_nodes = static_cast<int>(yd[yd.size() - 3]);
+  const int n_p = static_cast<int>(pd[pd.size() - 1]);
+  const int m = n + n_p, n_int = n_nodes - 1;
+  const int q = static_cast<int>(qd[qd.size() - 2]);
+  const int rows = q + m;
+  Scratch<T> w(m, q);
+  std::vector<T> work(3 * n * n + 2 * n * n_p);
+  for (int64_t b = 0, batch = Leading(yd, 3); b < batch; ++b) {
+    const T* jy_b = jy.typed_data() + b * n_nodes * n * n;
+    const T* jp_b = n_p > 0 ? jp.typed_data() + b * n_nodes * n * n_p : nullptr;
+    const T* tau_b = tau.typed_data() + b * n_nodes;
+    auto panel = [&](int k, T* s, T* r) {
+      const T* jp0 = jp_b ? jp_b + k * n * n_p : nullptr;
+      const T* jp1 = jp_b ? jp_b + (k + 1) * n * n_p : nullptr;
+      CollocationPanel(jy_b + k * n * n, jy_b + (k + 1) * n * n, jp0, jp1, tau_b[k + 1] - tau_b[k], n, n_p, s, r,
+                       work.data());
+    };
+    FactorPath(bc_left.typed_data() + b * q * m, bc_right.typed_data() + b * (m - q) * m, panel,
+               panel_lu->typed_data() + b * n_int * rows * m, panel_perm->typed_data() + b * n_int * rows,
+               upper_right->typed_data() + b * n_int * m * m, final_lu->typed_data() + b * m * m,
+               final_perm->typed_data() + b * m, n_int, m, q, w.carry, w.next, w.r_k, w.right_rows);
   }
   return ffi::Error::Success();
 }
@@ -254,7 +360,23 @@ ffi::Error Solve(ffi::Buffer<D> panel_lu, ffi::Buffer<ffi::S32> panel_perm, ffi:
                                     .Arg<ffi::Buffer<D>>()                                   \
                                     .Ret<ffi::Buffer<D>>());
 
+#define COLLOCATION_HANDLER(name, D)                                                         \
+  XLA_FFI_DEFINE_HANDLER_SYMBOL(name, FactorCollocation<D>,                                  \
+                                ffi::Ffi::Bind()                                             \
+                                    .Arg<ffi::Buffer<D>>()                                   \
+                                    .Arg<ffi::Buffer<D>>()                                   \
+                                    .Arg<ffi::Buffer<D>>()                                   \
+                                    .Arg<ffi::Buffer<D>>()                                   \
+                                    .Arg<ffi::Buffer<D>>()                                   \
+                                    .Ret<ffi::Buffer<D>>()                                   \
+                                    .Ret<ffi::Buffer<ffi::S32>>()                            \
+                                    .Ret<ffi::Buffer<D>>()                                   \
+                                    .Ret<ffi::Buffer<D>>()                                   \
+                                    .Ret<ffi::Buffer<ffi::S32>>());
+
 FACTOR_HANDLER(StaircaseFactorF64, ffi::F64)
 FACTOR_HANDLER(StaircaseFactorF32, ffi::F32)
 SOLVE_HANDLER(StaircaseSolveF64, ffi::F64)
 SOLVE_HANDLER(StaircaseSolveF32, ffi::F32)
+COLLOCATION_HANDLER(StaircaseFactorCollocationF64, ffi::F64)
+COLLOCATION_HANDLER(StaircaseFactorCollocationF32, ffi::F32)
