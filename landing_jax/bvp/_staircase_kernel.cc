@@ -11,6 +11,8 @@
 //   factor:  bc_left (B, q, m), left (B, K, m, m), right (B, K, m, m), bc_right (B, m - q, m)
 //         -> panel_lu (B, K, q + m, m), panel_perm (B, K, q + m) int32, upper_right (B, K, m, m),
 //            final_lu (B, m, m), final_perm (B, m) int32
+//   factor_collocation: bc_left (B, q, m), jy (B, N, n, n), jp (B, N, n, n_p), tau (B, N),
+//            bc_right (B, m - q, m), m = n + n_p -> as factor (the blocks built from jy, jp)
 //   solve:   the five factors, b_left (B, q), b_interior (B, K, m), b_right (B, m - q)
 //         -> z (B, K + 1, m)
 // `perm` is lax.linalg.lu's: row r of the permuted panel is row perm[r] of the unpermuted one.
