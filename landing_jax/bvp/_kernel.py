@@ -69,19 +69,24 @@ def _target(kind: str, dtype) -> str:
     return f"landing_jax_{_TARGETS[kind]}{_SUFFIX[dtype]}"
 
 
-def factor(blocks):
-    """The fields of `_staircase.StaircaseLU` (panel_lu, panel_perm, upper_right, final_lu,
-    final_perm) for one path's `JacobianBlocks`; under vmap the batch axes go to the kernel,
-    which loops over them."""
-    n_int, m = blocks.left.shape[-3], blocks.left.shape[-1]
-    q_a, dtype = blocks.bc_left.shape[-2], blocks.left.dtype
-    shapes = (
+def _factor_shapes(n_int: int, q_a: int, m: int, dtype) -> tuple[jax.ShapeDtypeStruct, ...]:
+    """The shapes of one path's `StaircaseLU` fields, in their order."""
+    return (
         jax.ShapeDtypeStruct((n_int, q_a + m, m), dtype),
         jax.ShapeDtypeStruct((n_int, q_a + m), jnp.int32),
         jax.ShapeDtypeStruct((n_int, m, m), dtype),
         jax.ShapeDtypeStruct((m, m), dtype),
         jax.ShapeDtypeStruct((m,), jnp.int32),
     )
+
+
+def factor(blocks):
+    """The fields of `_staircase.StaircaseLU` (panel_lu, panel_perm, upper_right, final_lu,
+    final_perm) for one path's `JacobianBlocks`; under vmap the batch axes go to the kernel,
+    which loops over them."""
+    n_int, m = blocks.left.shape[-3], blocks.left.shape[-1]
+    dtype = blocks.left.dtype
+    shapes = _factor_shapes(n_int, blocks.bc_left.shape[-2], m, dtype)
     call = jax.ffi.ffi_call(_target("factor", dtype), shapes, vmap_method="broadcast_all")
     return call(blocks.bc_left, blocks.left, blocks.right, blocks.bc_right)
 
@@ -92,14 +97,8 @@ def factor_collocation(bc_left: Float[Array, "qa m"], jy: Float[Array, "N n n"],
     exact_midpoint=False)`, built inside the kernel from the RHS Jacobians at the nodes (no
     block arrays in memory)."""
     n_nodes, n, n_p = jp.shape[-3], jy.shape[-1], jp.shape[-1]
-    m, n_int, q_a, dtype = n + n_p, n_nodes - 1, bc_left.shape[-2], jy.dtype
-    shapes = (
-        jax.ShapeDtypeStruct((n_int, q_a + m, m), dtype),
-        jax.ShapeDtypeStruct((n_int, q_a + m), jnp.int32),
-        jax.ShapeDtypeStruct((n_int, m, m), dtype),
-        jax.ShapeDtypeStruct((m, m), dtype),
-        jax.ShapeDtypeStruct((m,), jnp.int32),
-    )
+    dtype = jy.dtype
+    shapes = _factor_shapes(n_nodes - 1, bc_left.shape[-2], n + n_p, dtype)
     call = jax.ffi.ffi_call(_target("collocation", dtype), shapes, vmap_method="broadcast_all")
     return call(bc_left, jy, jp, tau, bc_right)
 
