@@ -59,6 +59,6 @@ def use_host_devices(count: int | None = None, environ: MutableMapping[str, str]
     if count > 1:
         if environ is os.environ and _backends_started():
             raise RuntimeError("JAX's backends have started, so the host device count is fixed: call "
-                                   "use_host_devices() first, or set LANDING_JAX_HOST_DEVICES before starting Python")
+                               "use_host_devices() first, or set LANDING_JAX_HOST_DEVICES before starting Python")
         environ["XLA_FLAGS"] = f"{flags} --{_FLAG}={count}".strip()
     return count

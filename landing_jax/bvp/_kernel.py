@@ -54,15 +54,19 @@ def default_kernel(kernel: bool | str) -> bool:
         return jax.default_backend() == "cpu" and available()
     if not isinstance(kernel, bool):
         raise ValueError(f"staircase_kernel must be True, False or 'auto', not {kernel!r}")
-    if kernel and not available():
-        _target("factor", jnp.float64)  # raises, saying why
+    if kernel:
+        _require()
     return kernel
 
 
-def _target(kind: str, dtype) -> str:
+def _require() -> None:
     if not _registered():
         raise RuntimeError(f"the compiled staircase kernels are not installed ({_LIBRARY} is missing); "
                            "reinstall landing_jax with a C++ compiler on PATH, or pass staircase_kernel=False")
+
+
+def _target(kind: str, dtype) -> str:
+    _require()
     dtype = jnp.dtype(dtype)
     if dtype not in _SUFFIX:
         raise TypeError(f"the staircase kernels take float32 or float64, not {dtype}")
@@ -109,5 +113,4 @@ def solve(lu, b_left: Float[Array, " qa"], b_interior: Float[Array, "N-1 m"],
     n_int, m = b_interior.shape[-2:]
     shape = jax.ShapeDtypeStruct((n_int + 1, m), b_interior.dtype)
     call = jax.ffi.ffi_call(_target("solve", b_interior.dtype), shape, vmap_method="broadcast_all")
-    return call(lu.panel_lu, lu.panel_perm.astype(jnp.int32), lu.upper_right, lu.final_lu,
-                lu.final_perm.astype(jnp.int32), b_left, b_interior, b_right)
+    return call(lu.panel_lu, lu.panel_perm, lu.upper_right, lu.final_lu, lu.final_perm, b_left, b_interior, b_right)

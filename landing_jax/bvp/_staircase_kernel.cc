@@ -90,13 +90,22 @@ LANDING_JAX_CLONES void PanelLU(float* a, float* const* right, int32_t* perm, in
   PanelLUImpl(a, right, perm, rows, m);
 }
 
+template <typename T>
+struct Scratch {
+  std::vector<T> carry, next, r_k;
+  std::vector<T*> right_rows;
+  Scratch(int m, int q) : carry(q * m), next(q * m), r_k(m * m), right_rows(q + m) {}
+};
+
 // The elimination of one path. `panel(k, s, r)` writes the m x m blocks S_k and R_k
 // (row-major) to s and r; the factors go to the outputs of that path.
 template <typename T, typename Panel>
 void FactorPath(const T* bc_left, const T* bc_right, Panel panel, T* lu_out, int32_t* perm_out, T* ur_out,
-                T* final_lu, int32_t* final_perm, int n_int, int m, int q, std::vector<T>& carry,
-                std::vector<T>& next, std::vector<T>& r_k, std::vector<T*>& right_rows) {
+                T* final_lu, int32_t* final_perm, int n_int, int m, int q, Scratch<T>& w) {
   const int rows = q + m;
+  auto& carry = w.carry;
+  auto& next = w.next;
+  auto& right_rows = w.right_rows;
   std::copy_n(bc_left, q * m, carry.data());
   for (int k = 0; k < n_int; ++k) {
     // Left part [carry; S_k] in the output panel; right part [0; R_k]: its first m rows are
@@ -104,11 +113,11 @@ void FactorPath(const T* bc_left, const T* bc_right, Panel panel, T* lu_out, int
     T* lu_k = lu_out + k * rows * m;
     T* ur_k = ur_out + k * m * m;
     std::copy_n(carry.data(), q * m, lu_k);
-    panel(k, lu_k + q * m, r_k.data());
+    panel(k, lu_k + q * m, w.r_k.data());
     for (int r = 0; r < rows; ++r) right_rows[r] = r < m ? ur_k + r * m : next.data() + (r - m) * m;
     for (int r = 0; r < rows; ++r) {
       if (r < q) std::fill_n(right_rows[r], m, T(0));
-      else std::copy_n(r_k.data() + (r - q) * m, m, right_rows[r]);
+      else std::copy_n(w.r_k.data() + (r - q) * m, m, right_rows[r]);
     }
     PanelLU(lu_k, right_rows.data(), perm_out + k * rows, rows, m);
     std::swap(carry, next);
@@ -119,12 +128,22 @@ void FactorPath(const T* bc_left, const T* bc_right, Panel panel, T* lu_out, int
   PanelLU(final_lu, static_cast<T* const*>(nullptr), final_perm, m, m);
 }
 
-template <typename T>
-struct Scratch {
-  std::vector<T> carry, next, r_k;
-  std::vector<T*> right_rows;
-  Scratch(int m, int q) : carry(q * m), next(q * m), r_k(m * m), right_rows(q + m) {}
-};
+// `FactorPath` for every path b of the batch, with the blocks of `panels(b)` (a panel function
+// as `FactorPath` takes).
+template <ffi::DataType D, typename Panels>
+void FactorBatch(const ffi::Buffer<D>& bc_left, const ffi::Buffer<D>& bc_right, ffi::ResultBuffer<D>& panel_lu,
+                 ffi::ResultBuffer<ffi::S32>& panel_perm, ffi::ResultBuffer<D>& upper_right,
+                 ffi::ResultBuffer<D>& final_lu, ffi::ResultBuffer<ffi::S32>& final_perm, int64_t batch, int n_int,
+                 int m, int q, Panels panels) {
+  using T = ffi::NativeType<D>;
+  const int rows = q + m;
+  Scratch<T> w(m, q);
+  for (int64_t b = 0; b < batch; ++b)
+    FactorPath(bc_left.typed_data() + b * q * m, bc_right.typed_data() + b * (m - q) * m, panels(b),
+               panel_lu->typed_data() + b * n_int * rows * m, panel_perm->typed_data() + b * n_int * rows,
+               upper_right->typed_data() + b * n_int * m * m, final_lu->typed_data() + b * m * m,
+               final_perm->typed_data() + b * m, n_int, m, q, w);
+}
 
 template <ffi::DataType D>
 ffi::Error Factor(ffi::Buffer<D> bc_left, ffi::Buffer<D> left, ffi::Buffer<D> right, ffi::Buffer<D> bc_right,
@@ -138,24 +157,20 @@ ffi::Error Factor(ffi::Buffer<D> bc_left, ffi::Buffer<D> left, ffi::Buffer<D> ri
   const int m = static_cast<int>(ld[ld.size() - 1]);
   const int n_int = static_cast<int>(ld[ld.size() - 3]);
   const int q = static_cast<int>(qd[qd.size() - 2]);
-  const int rows = q + m;
-  Scratch<T> w(m, q);
-  for (int64_t b = 0, batch = Leading(ld, 3); b < batch; ++b) {
+  auto panels = [&](int64_t b) {
     const T* s_all = left.typed_data() + b * n_int * m * m;
     const T* r_all = right.typed_data() + b * n_int * m * m;
-    auto panel = [&](int k, T* s, T* r) {
+    return [=](int k, T* s, T* r) {
       std::copy_n(s_all + k * m * m, m * m, s);
       std::copy_n(r_all + k * m * m, m * m, r);
     };
-    FactorPath(bc_left.typed_data() + b * q * m, bc_right.typed_data() + b * (m - q) * m, panel,
-               panel_lu->typed_data() + b * n_int * rows * m, panel_perm->typed_data() + b * n_int * rows,
-               upper_right->typed_data() + b * n_int * m * m, final_lu->typed_data() + b * m * m,
-               final_perm->typed_data() + b * m, n_int, m, q, w.carry, w.next, w.r_k, w.right_rows);
-  }
+  };
+  FactorBatch(bc_left, bc_right, panel_lu, panel_perm, upper_right, final_lu, final_perm, Leading(ld, 3), n_int, m,
+              q, panels);
   return ffi::Error::Success();
 }
 
-// out (n x n) = a (n x n) b (n x n), row-major: the inner loop runs along rows of b and out.
+// out (n x cols) = a (n x n) b (n x cols), row-major: the inner loop runs along rows of b and out.
 template <typename T>
 inline void MatMul(const T* __restrict a, const T* __restrict b, T* __restrict out, int n, int cols) {
   std::fill_n(out, n * cols, T(0));
@@ -230,24 +245,21 @@ ffi::Error FactorCollocation(ffi::Buffer<D> bc_left, ffi::Buffer<D> jy, ffi::Buf
   const int n_p = static_cast<int>(pd[pd.size() - 1]);
   const int m = n + n_p, n_int = n_nodes - 1;
   const int q = static_cast<int>(qd[qd.size() - 2]);
-  const int rows = q + m;
-  Scratch<T> w(m, q);
   std::vector<T> work(3 * n * n + 2 * n * n_p);
-  for (int64_t b = 0, batch = Leading(yd, 3); b < batch; ++b) {
+  T* scratch = work.data();
+  auto panels = [&](int64_t b) {
     const T* jy_b = jy.typed_data() + b * n_nodes * n * n;
     const T* jp_b = n_p > 0 ? jp.typed_data() + b * n_nodes * n * n_p : nullptr;
     const T* tau_b = tau.typed_data() + b * n_nodes;
-    auto panel = [&](int k, T* s, T* r) {
+    return [=](int k, T* s, T* r) {
       const T* jp0 = jp_b ? jp_b + k * n * n_p : nullptr;
       const T* jp1 = jp_b ? jp_b + (k + 1) * n * n_p : nullptr;
       CollocationPanel(jy_b + k * n * n, jy_b + (k + 1) * n * n, jp0, jp1, tau_b[k + 1] - tau_b[k], n, n_p, s, r,
-                       work.data());
+                       scratch);
     };
-    FactorPath(bc_left.typed_data() + b * q * m, bc_right.typed_data() + b * (m - q) * m, panel,
-               panel_lu->typed_data() + b * n_int * rows * m, panel_perm->typed_data() + b * n_int * rows,
-               upper_right->typed_data() + b * n_int * m * m, final_lu->typed_data() + b * m * m,
-               final_perm->typed_data() + b * m, n_int, m, q, w.carry, w.next, w.r_k, w.right_rows);
-  }
+  };
+  FactorBatch(bc_left, bc_right, panel_lu, panel_perm, upper_right, final_lu, final_perm, Leading(yd, 3), n_int, m,
+              q, panels);
   return ffi::Error::Success();
 }
 
@@ -336,18 +348,21 @@ ffi::Error Solve(ffi::Buffer<D> panel_lu, ffi::Buffer<ffi::S32> panel_perm, ffi:
 
 }  // namespace
 
+// The results of both factorisations: the fields of StaircaseLU, in their order.
+#define STAIRCASE_LU_RESULTS(D)                                                              \
+  .Ret<ffi::Buffer<D>>()                                                                     \
+      .Ret<ffi::Buffer<ffi::S32>>()                                                          \
+      .Ret<ffi::Buffer<D>>()                                                                 \
+      .Ret<ffi::Buffer<D>>()                                                                 \
+      .Ret<ffi::Buffer<ffi::S32>>()
+
 #define FACTOR_HANDLER(name, D)                                                              \
   XLA_FFI_DEFINE_HANDLER_SYMBOL(name, Factor<D>,                                             \
                                 ffi::Ffi::Bind()                                             \
                                     .Arg<ffi::Buffer<D>>()                                   \
                                     .Arg<ffi::Buffer<D>>()                                   \
                                     .Arg<ffi::Buffer<D>>()                                   \
-                                    .Arg<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                            \
-                                    .Ret<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<ffi::S32>>());
+                                    .Arg<ffi::Buffer<D>>() STAIRCASE_LU_RESULTS(D));
 
 #define SOLVE_HANDLER(name, D)                                                               \
   XLA_FFI_DEFINE_HANDLER_SYMBOL(name, Solve<D>,                                              \
@@ -369,12 +384,7 @@ ffi::Error Solve(ffi::Buffer<D> panel_lu, ffi::Buffer<ffi::S32> panel_perm, ffi:
                                     .Arg<ffi::Buffer<D>>()                                   \
                                     .Arg<ffi::Buffer<D>>()                                   \
                                     .Arg<ffi::Buffer<D>>()                                   \
-                                    .Arg<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<ffi::S32>>()                            \
-                                    .Ret<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<D>>()                                   \
-                                    .Ret<ffi::Buffer<ffi::S32>>());
+                                    .Arg<ffi::Buffer<D>>() STAIRCASE_LU_RESULTS(D));
 
 FACTOR_HANDLER(StaircaseFactorF64, ffi::F64)
 FACTOR_HANDLER(StaircaseFactorF32, ffi::F32)
