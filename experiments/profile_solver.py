@@ -3,12 +3,12 @@
     python experiments/profile_solver.py 256 101     # batch, mesh nodes
 
 Problems as in bench_solver.py. Prints ms per path for the residual, the Jacobian blocks (exact
-and averaged midpoints), the staircase factorisation and one chord solve (each vmapped over the
-whole batch; jnp/LAPACK, then the compiled kernels), then the solver's own pieces (Jacobian
-blocks with averaged midpoints and their factorisation in one, and one substitution) with the
-whole batch vmapped and in chunks of 4 rows (`batch_chunk`), with and without the kernels, and
-whole solves with several solver options (with their mean iterations, factorisations and
-success).
+and averaged midpoints), the RHS Jacobians at the nodes alone, the staircase factorisation and
+one chord solve (each vmapped over the whole batch; jnp/LAPACK, then the compiled kernels), then
+the solver's own pieces (Jacobian blocks with averaged midpoints and their factorisation in one,
+and one substitution) with the whole batch vmapped and in chunks of 4 rows (`batch_chunk`), with
+and without the kernels, and whole solves with several solver options (with their mean
+iterations, factorisations and success).
 """
 import sys
 import time
@@ -58,6 +58,10 @@ blocks = timeit("jacobian",
                 tau, y, p, args, res)
 timeit("jacobian avg", lambda tau, y, p, a, r: jax.vmap(lambda *z: colloc.jacobian(bvp, *z, False))(tau, y, p, a, r),
        tau, y, p, args, res)
+# What the averaged-midpoint blocks are built from: the RHS Jacobians at the nodes (and the
+# boundary rows), which the fused kernel takes.
+timeit("node jacobians", lambda tau, y, p, a: jax.vmap(lambda *z: colloc.node_jacobians(bvp, *z))(tau, y, p, a),
+       tau, y, p, args)
 lu = timeit("factor", jax.vmap(st.factor), blocks)
 z = timeit("solve", lambda lu, r: jax.vmap(lambda lu_i, rr: st.solve(lu_i, *colloc.residual_vector(rr, 0)))(lu, r),
            lu, res)

@@ -283,7 +283,8 @@ def _use_host_devices(environ=os.environ) -> int:
 def run() -> int:
     """The entry point of `python -m landing_jax` and `landing-jax`: `main`, with one host
     device per usable core (`use_host_devices`: LANDING_JAX_HOST_DEVICES=D sets another count,
-    1 turns it off), over which `solve` shards its batches (docs/results.md, "Host devices")."""
+    1 turns it off), over which `solve` shards its batches (docs/results.md, "Compiled kernels
+    and host devices")."""
     use_host_devices()
     return main()
 
