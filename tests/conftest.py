@@ -42,11 +42,13 @@ def _group(item) -> str:
     The notebooks solve with the programs tests/test_pipeline.py and tests/test_warmstart.py
     compile, so they share their
     group and run after it, loading those programs from the compilation cache instead of
-    compiling them at the same time on the other worker. The sharded test compiles its own
-    program in a subprocess, so it goes to the other worker, late enough that the pipeline
+    compiling them at the same time on the other worker. The sharded tests compile their own
+    programs (in a subprocess), and so does the concurrent sub-batches test (sub-batches of two
+    rows), so they go to the other worker, late enough that the pipeline
     fixture it compares with is in the cache by then; every other module is a group of its
     own (its module-scoped fixtures are then computed once)."""
-    if item.path.name in ("test_pipeline.py", "test_warmstart.py") and "sharded" in item.name:
+    if item.path.name in ("test_pipeline.py", "test_warmstart.py") and (
+            "sharded" in item.name or "concurrent" in item.name):
         return "sharded"
     if item.path.name in ("test_pipeline.py", "test_warmstart.py", "test_notebooks.py"):
         return "pipeline"

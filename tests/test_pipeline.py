@@ -206,6 +206,20 @@ def test_jax_grad_of_the_total_cost_gives_the_initial_costates(batch, solution):
     assert np.all(grad[~ok] == 0.0)
 
 
+def test_concurrent_sub_batches_equal_the_one_program_solve(batch, solution, monkeypatch):
+    # Three sub-batches of two rows (the last padded with NaN rows) run at once in host threads
+    # on one device; rows are independent problems, so each gets the one-program answer.
+    from landing_jax.pipeline import _solve
+
+    monkeypatch.setattr(_solve, "MIN_PART_ROWS", 1)
+    parts = landing_jax.solve(batch, workers=3, **OPTIONS)
+    np.testing.assert_array_equal(parts.success, np.asarray(solution.success))
+    np.testing.assert_array_equal(parts.status, np.asarray(solution.status))
+    for key in ("tf", "cost", "x", "lam"):
+        np.testing.assert_allclose(getattr(parts, key), getattr(solution, key), rtol=1e-9, atol=1e-9,
+                                   equal_nan=True)
+
+
 SHARDED_SCRIPT = """
 import sys, numpy as np, jax
 jax.config.update("jax_enable_x64", True)

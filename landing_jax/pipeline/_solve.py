@@ -3,16 +3,48 @@
 import dataclasses
 
 import jax
+import jax.numpy as jnp
+from jax.sharding import Mesh
 from jaxtyping import ArrayLike
 
 from .._batching import _validated_x0, bucket_size, pad_rows
+from .._concurrent import default_workers, map_concurrently
 from ._cascade import run_full, solve_cascade
 from ._pipeline import LandingPipeline, _resolve_pipeline
 from ._sharding import batch_mesh
 from ._solution import LandingSolution
 
+#: `solve` splits a batch into concurrent sub-batches only where each has at least this many
+#: rows: smaller programs gain little from the overlap and compile another batch size.
+MIN_PART_ROWS = 16
 
-def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> LandingSolution:
+
+def part_count(batch: int, workers: int) -> int:
+    """Return the number of concurrent sub-batches `solve` splits a padded batch of `batch`
+    rows into: `workers`, or fewer where the sub-batches would hold under `MIN_PART_ROWS`."""
+    return max(1, min(workers, batch // MIN_PART_ROWS))
+
+
+def solve_parts(pipeline: LandingPipeline, x0, mesh: Mesh | None, workers: int) -> LandingSolution:
+    """Return `solve_cascade(pipeline, x0, mesh)`, computed as `part_count(B, workers)`
+    sub-batches of equal size (the last padded with NaN rows, which fail alone as bad input and
+    cost little) that run at once in host threads (`map_concurrently`)."""
+    batch = x0.shape[0]
+    parts = part_count(batch, workers)
+    if parts == 1:
+        return solve_cascade(pipeline, x0, mesh)
+    size = -(-batch // parts)
+    x0 = jnp.concatenate([x0, jnp.full((size * parts - batch, x0.shape[1]), jnp.nan, x0.dtype)])
+    if jax.default_backend() == "cpu":
+        # Programs running at once must not make whole-batch LAPACK calls (see `_sharding`).
+        pipeline = dataclasses.replace(pipeline, chunked_lapack=True)
+    solutions = map_concurrently(lambda k: solve_cascade(pipeline, x0[k * size : (k + 1) * size], mesh),
+                                 range(parts), parts)
+    return jax.tree.map(lambda *a: jnp.concatenate(a)[:batch], *solutions)
+
+
+def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, *, workers: int | None = None,
+          **options) -> LandingSolution:
     """Solve the optimal landing problem from x0 of shape (12,) or (B, 12).
 
     Returns a `LandingSolution` with a leading batch axis (B = 1 for a single state). Rows with
@@ -27,6 +59,11 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
     of `model` (mass, inertia), use the implicit function theorem at the converged solutions
     (not the Newton iterations); e.g. `jax.grad(lambda x: solve(x).cost.sum())(x0)` equals
     lambda(0) up to the discretisation error. Failed rows have zero gradient.
+
+    On a CPU the batch is split into `workers` sub-batches (default: one per usable core; none
+    smaller than `MIN_PART_ROWS`) solved at once in host threads, which keeps every core busy
+    through the long tails of the solves (`landing_jax._concurrent`); `workers=1` runs one
+    program. With several local devices each sub-batch is split over them (`solve_sharded`).
     """
     x0 = _validated_x0(x0)
     batch = x0.shape[0]
@@ -38,5 +75,6 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, **options) -> 
         solution = run_full(dataclasses.replace(pipeline, library=None), padded)
     else:
         mesh = batch_mesh() if jax.local_device_count() > 1 else None
-        solution = solve_cascade(pipeline, padded, mesh)
+        workers = default_workers() if workers is None else workers
+        solution = solve_parts(pipeline, padded, mesh, workers)
     return jax.tree.map(lambda a: a[:batch], solution)
