@@ -7,12 +7,12 @@ the same shapes); scipy.integrate.solve_bvp runs the paper's Alg. 3 (K = 60 unif
 t_f guess 24, the t_f * H form) on the first `--scipy-count` of the same states. Writes
 results/bench_pipeline.json; the last printed line is one JSON object with s_per_path,
 success_rate, scipy_s_per_path, scipy_success_rate, ratio, compile_s (the first call, which
-compiles), peak_rss_mb, fast_path_rate (share of states the warm starts from the library
-solved, without the homotopies from the origin) and solves_per_path (an estimate from the kept
-candidate only: candidates run times its homotopy steps plus its start and final solves; a row
-the fast path failed also counts two solves per neighbour, the least a failed warm march
-takes, so the fallback's share is a lower bound). `--library none` runs
-the pipeline without the fast path.
+compiles), peak_rss_mb, devices, workers (`landing_jax.solve`'s concurrent sub-batches),
+fast_path_rate (share of states the warm starts from the library solved, without the
+homotopies from the origin) and solves_per_path (an estimate from the kept candidate only:
+candidates run times its homotopy steps plus its start and final solves; a row the fast path
+failed also counts two solves per neighbour, the least a failed warm march takes, so the
+fallback's share is a lower bound). `--library none` runs the pipeline without the fast path.
 """
 
 import argparse
@@ -34,6 +34,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import landing_jax  # noqa: E402
+from landing_jax._concurrent import default_workers  # noqa: E402
 from landing_jax.baselines.scipy_quadrotor import space_marching  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
 
@@ -114,6 +115,7 @@ def main(argv=None):
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "device": jax.devices()[0].platform,
         "devices": len(jax.devices()),
+        "workers": default_workers(),
     }
     print(f"landing_jax: {ours_s:.3f} s/path, success {out['success_rate']:.3f} (batch {args.batch})")
     print(f"scipy Alg.3: {scipy_s:.3f} s/path, success {out['scipy_success_rate']:.3f} "

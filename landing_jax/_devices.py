@@ -1,10 +1,11 @@
-"""Host devices: the CPU split into several XLA devices, so that a sharded solve uses every core.
+"""Host devices: the CPU split into several XLA devices, over which `landing_jax.solve` shards.
 
-One XLA CPU device runs a program's operations one after the other on one core (the solvers'
-per-row refreshes and compiled kernels leave little for XLA's thread pool to split), so
-`landing_jax.solve` uses the other cores by sharding its batch over several host devices
-(`landing_jax.pipeline._sharding`). Their number is fixed when JAX starts its backends, by
-`XLA_FLAGS=--xla_force_host_platform_device_count=D`; `use_host_devices` sets it.
+With several local devices `landing_jax.solve` splits each batch over them
+(`landing_jax.pipeline._sharding`): that is how it uses several GPUs, and host devices make the
+same program run on a CPU (the tests use two to check the sharded solve). On a CPU, one device
+with concurrent sub-batches (`landing_jax._concurrent`, `solve`'s default there) measured faster
+than host devices, so nothing sets them up by default. Their number is fixed when JAX starts its
+backends, by `XLA_FLAGS=--xla_force_host_platform_device_count=D`; `use_host_devices` sets it.
 """
 
 import os

@@ -274,18 +274,18 @@ def _enable_compilation_cache() -> None:
 
 
 def _use_host_devices(environ=os.environ) -> int:
-    """The experiments' device set-up: LANDING_JAX_HOST_DEVICES=D host devices, default 1 (so
-    that their numbers compare with earlier runs); `use_host_devices` with that count."""
+    """LANDING_JAX_HOST_DEVICES=D host devices, default 1: the device set-up of the CLI and the
+    experiments (`use_host_devices` with that count)."""
     text = environ.get("LANDING_JAX_HOST_DEVICES", "").strip()
     return use_host_devices(int(text) if text else 1, environ)
 
 
 def run() -> int:
-    """The entry point of `python -m landing_jax` and `landing-jax`: `main`, with one host
-    device per usable core (`use_host_devices`: LANDING_JAX_HOST_DEVICES=D sets another count,
-    1 turns it off), over which `solve` shards its batches (docs/results.md, "Compiled kernels
-    and host devices")."""
-    use_host_devices()
+    """The entry point of `python -m landing_jax` and `landing-jax`: `main` on one CPU device,
+    where `solve` keeps every core busy with concurrent sub-batches, which measured faster than
+    host devices (docs/results.md, "Concurrent sub-batches"); LANDING_JAX_HOST_DEVICES=D asks
+    for D host devices instead (`use_host_devices`), before JAX starts."""
+    _use_host_devices()
     return main()
 
 

@@ -113,13 +113,20 @@ def test_the_cli_keeps_compiled_programs_between_runs_unless_told_otherwise(tmp_
                                   "LANDING_JAX_CACHE_DIR": str(tmp_path / "c")}) is None
 
 
-def test_the_cli_splits_the_cpu_into_one_host_device_per_core_unless_told_otherwise():
-    # `python -m landing_jax` calls use_host_devices() before JAX starts (environments here
-    # are plain dicts, so nothing of this process changes).
+def test_the_cli_runs_on_one_device_unless_told_to_split_the_cpu_into_host_devices():
+    # `python -m landing_jax` calls `_use_host_devices()` before JAX starts: one device (where
+    # `solve` runs concurrent sub-batches), or LANDING_JAX_HOST_DEVICES host devices.
+    # `use_host_devices()` alone asks for one per core. Environments here are plain dicts, so
+    # nothing of this process changes.
     from landing_jax import use_host_devices
     from landing_jax._devices import usable_cores
+    from landing_jax.cli import _use_host_devices
 
     flag = "--xla_force_host_platform_device_count"
+    env = {}
+    assert _use_host_devices(env) == 1 and "XLA_FLAGS" not in env
+    env = {"LANDING_JAX_HOST_DEVICES": "2"}
+    assert _use_host_devices(env) == 2 and env["XLA_FLAGS"] == f"{flag}=2"
     env = {}
     assert use_host_devices(environ=env) == usable_cores()
     assert env.get("XLA_FLAGS", "") == (f"{flag}={usable_cores()}" if usable_cores() > 1 else "")
