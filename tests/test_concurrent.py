@@ -59,3 +59,10 @@ def test_sub_batches_are_only_made_where_each_keeps_enough_rows():
     assert part_count(4, 8) == 1  # a small batch stays one program
     assert part_count(256, 4) == 4
     assert part_count(256, 1) == 1
+
+
+def test_solve_refuses_fewer_than_one_worker_before_compiling_anything():
+    import landing_jax
+
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        landing_jax.solve(np.zeros(12), workers=0)

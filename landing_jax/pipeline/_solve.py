@@ -47,24 +47,34 @@ def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, *, workers: in
           **options) -> LandingSolution:
     """Solve the optimal landing problem from x0 of shape (12,) or (B, 12).
 
-    Returns a `LandingSolution` with a leading batch axis (B = 1 for a single state). Rows with
-    bad values (NaN/inf, |theta| near pi/2) fail alone with a status; a wrong shape raises
-    ValueError. `options` override fields of the default `LandingPipeline` (e.g. `n_steps`,
-    `n_nodes`, `tol`, `tf_predictor`, `model`); or pass a ready `pipeline`. jit-compiled: the
-    first call for a batch size compiles (minutes on CPU), later calls reuse it; batches of up
-    to 256 rows are padded to a power of two (at least 4) first, so that nearby sizes share
-    one compiled program (`bucket_size`).
+    jit-compiled: the first call for a batch size compiles (minutes on CPU), later calls reuse
+    it; batches of up to 256 rows are padded to a power of two (at least 4) first, so that
+    nearby sizes share one compiled program (`bucket_size`).
 
     Differentiable: `jax.grad` / `jax.jvp` of any output with respect to x0, or to the arrays
     of `model` (mass, inertia), use the implicit function theorem at the converged solutions
     (not the Newton iterations); e.g. `jax.grad(lambda x: solve(x).cost.sum())(x0)` equals
     lambda(0) up to the discretisation error. Failed rows have zero gradient.
 
-    On a CPU the batch is split into `workers` sub-batches (default: one per usable core; none
-    smaller than `MIN_PART_ROWS`) solved at once in host threads, which keeps every core busy
-    through the long tails of the solves (`landing_jax._concurrent`); `workers=1` runs one
-    program. With several local devices each sub-batch is split over them (`solve_sharded`).
+    **Arguments:**
+
+    - `x0`: the initial states, (12,) or (B, 12). Rows with bad values (NaN/inf, |theta| near
+      pi/2) fail alone with a status; a wrong shape raises ValueError.
+    - `pipeline`: a ready `LandingPipeline` (default: the shipped one).
+    - `workers`: how many sub-batches run at once, each in a host thread (`solve_parts`), which
+      keeps every core of a CPU busy through the long tails of the solves. Default: on a CPU one
+      per usable core (divided by the local devices), elsewhere 1 (`default_workers`); no
+      sub-batch is made smaller than `MIN_PART_ROWS`; 1 runs one program. With several local
+      devices each sub-batch is split over them (as `solve_sharded`).
+    - `options`: fields of the default `LandingPipeline` to override (e.g. `n_steps`,
+      `n_nodes`, `tol`, `tf_predictor`, `model`).
+
+    **Returns:**
+    A `LandingSolution` with a leading batch axis (B = 1 for a single state), rows in input
+    order, whatever `workers` is.
     """
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be at least 1, not {workers}")
     x0 = _validated_x0(x0)
     batch = x0.shape[0]
     pipeline = _resolve_pipeline(pipeline, options)
