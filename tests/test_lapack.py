@@ -1,6 +1,6 @@
 """Chunked LAPACK calls: the same factors and solutions as the plain calls, and no deadlock when
-two host devices factorise at once (each run in a fresh process, since the device count is fixed
-when JAX starts)."""
+two host devices, or two host threads on one device, factorise at once (each run in a fresh
+process, since the device count is fixed when JAX starts)."""
 
 import dataclasses
 import os
@@ -44,11 +44,12 @@ def test_chunked_factor_and_solve_equal_the_plain_ones_under_vmap(rng, batch):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-13)
 
 
-_TWO_DEVICES = textwrap.dedent(
+_TWO_PROGRAMS = textwrap.dedent(
     """
     import os
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
     import sys
+    if sys.argv[2] == "devices":
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
     import jax
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
@@ -57,6 +58,7 @@ _TWO_DEVICES = textwrap.dedent(
     sys.path.insert(0, sys.argv[1])
     from test_collocation import _random_blocks
     from landing_jax.bvp import staircase_factor as factor, staircase_solve as solve
+    from landing_jax._concurrent import map_concurrently
     from landing_jax.bvp._kernel import available
 
     # The staircase of the quadrotor's free-time problem (m = 25) on 41 nodes, 32 paths per device.
@@ -72,38 +74,46 @@ _TWO_DEVICES = textwrap.dedent(
                                                 kernel=kernel))(lu, z)
         return jax.lax.fori_loop(0, 20, body, jnp.concatenate([b[:, :1], b], axis=1))
 
-    mesh = Mesh(np.array(jax.devices()), ("batch",))
-    spec = PartitionSpec("batch")
-    args = jax.device_put((blocks, b), NamedSharding(mesh, spec))
-    assert jax.device_count() == 2
-    # The chunked LAPACK calls, and the compiled kernels (no LAPACK call at all), on both devices,
-    # against the same on one (20 repeated solves amplify rounding: the kernels' agreement with
-    # LAPACK is test_collocation's).
+    # The chunked LAPACK calls, and the compiled kernels (no LAPACK call at all), on both devices
+    # or in two programs at once on one device (host threads, as `solve`'s sub-batches), against
+    # one program on one device (20 repeated solves amplify rounding: the kernels' agreement
+    # with LAPACK is test_collocation's).
     for kernel in (False, True) if available() else (False,):
-        run = lambda blocks, b: iterate(blocks, b, chunked=not kernel, kernel=kernel)
-        one = np.asarray(jax.jit(run)(blocks, b))
+        run = jax.jit(lambda blocks, b: iterate(blocks, b, chunked=not kernel, kernel=kernel))
+        one = np.asarray(run(blocks, b))
         assert np.isfinite(one).all()
-        # check_vma=False, as the library's own shard_maps: FFI calls carry no varying-axes type.
-        sharded = jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
-        two = np.asarray(jax.jit(sharded)(*args))
+        if sys.argv[2] == "devices":
+            assert jax.device_count() == 2
+            mesh = Mesh(np.array(jax.devices()), ("batch",))
+            spec = PartitionSpec("batch")
+            # check_vma=False, as the library's own shard_maps: FFI calls carry no varying-axes type.
+            sharded = jax.shard_map(run, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+            two = np.asarray(jax.jit(sharded)(*jax.device_put((blocks, b), NamedSharding(mesh, spec))))
+        else:
+            half = batch // 2
+            parts = map_concurrently(lambda k: np.asarray(run(*jax.tree.map(lambda a: a[k * half : (k + 1) * half],
+                                                                              (blocks, b)))), range(2), 2)
+            two = np.concatenate(parts)
         np.testing.assert_allclose(two, one, rtol=1e-11, atol=1e-11)
     print("ok")
     """
 )
 
 
-def test_two_host_devices_factorise_at_once_without_deadlock():
-    """Two devices, each running batched factorisations and solves in a loop: with plain LAPACK
-    calls this hangs within a few iterations (both pool threads wait on pieces of their calls);
-    chunked, or with the compiled kernels, it finishes, with the one-device answers."""
+@pytest.mark.parametrize("where", ["devices", "threads"])
+def test_two_programs_factorise_at_once_without_deadlock(where):
+    """Two host devices, or two host threads on one device, each running batched factorisations
+    and solves in a loop: with plain LAPACK calls this hangs either way (both pool threads wait
+    on pieces of their calls); chunked, or with the compiled kernels, it finishes, with the
+    answers of one program."""
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     tests_dir = os.path.dirname(os.path.abspath(__file__))
     try:
-        run = subprocess.run([sys.executable, "-c", _TWO_DEVICES, tests_dir], env=env, capture_output=True,
-                             text=True, timeout=300)
+        run = subprocess.run([sys.executable, "-c", _TWO_PROGRAMS, tests_dir, where], env=env,
+                             capture_output=True, text=True, timeout=300)
     except subprocess.TimeoutExpired:
-        pytest.fail("two host devices deadlocked (no result in 300 s)")
+        pytest.fail(f"two programs at once ({where}) deadlocked (no result in 300 s)")
     assert run.returncode == 0, run.stderr[-3000:]
     assert run.stdout.strip().endswith("ok")
 
