@@ -67,3 +67,11 @@ def pad_rows(tree, size: int):
         return a if extra == 0 else jnp.concatenate([a, jnp.repeat(a[-1:], extra, axis=0)])
 
     return jax.tree.map(pad, tree)
+
+
+def pad_nan_rows(x0, size: int):
+    """Return the states x0 (R, n), R <= size, padded to `size` rows with NaN rows: the pipeline
+    reports those as bad input and never marches them, so a padded sub-batch costs little more
+    than its real rows."""
+    x0 = jnp.asarray(x0)
+    return jnp.concatenate([x0, jnp.full((size - x0.shape[0], x0.shape[1]), jnp.nan, x0.dtype)])

@@ -34,8 +34,8 @@ def map_concurrently(fn: Callable[[T], R], items: Iterable[T], workers: int) -> 
 
     `fn` must be safe to call from several threads at once (calls of jit-compiled JAX
     functions are). The results are in the order of `items`; where calls raise, the exception
-    of the earliest such item is raised here, after the running calls end. With `workers` <= 1 or a single item,
-    the calls run one after the other in the calling thread.
+    of the earliest such item is raised here, after the running calls end. With `workers` <= 1
+    or a single item, the calls run one after the other in the calling thread.
     """
     items = list(items)
     if workers <= 1 or len(items) <= 1:

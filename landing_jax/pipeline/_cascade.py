@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .._batching import pad_nan_rows
 from .._status import Status
 from ._pipeline import LandingPipeline, pad_candidates
 from ._sharding import for_devices
@@ -130,7 +131,7 @@ def second_solve(pipeline: LandingPipeline, x0, first: LandingSolution, mesh: Me
     if rows.size == 0:
         return rows, None
     pad = x0.shape[0] - rows.size
-    sub = jnp.concatenate([jnp.asarray(x0)[rows], jnp.full((pad, x0.shape[1]), jnp.nan, x0.dtype)])
+    sub = pad_nan_rows(jnp.asarray(x0)[rows], x0.shape[0])
     second = _stage(pipeline, sub, True, mesh, np.concatenate([turn, np.zeros(pad, np.int32)]),
                     np.full(x0.shape[0], pipeline.warm_other_way_trials, np.int32))
     return rows, second
@@ -172,9 +173,7 @@ def solve_cascade(pipeline: LandingPipeline, x0, mesh: Mesh | None = None) -> La
     solution = fast
     for start in range(0, redo.size, size):
         rows = redo[start : start + size]
-        # Padding rows are NaN: the pipeline reports them as bad input and never marches them,
-        # so a sub-batch with few real rows costs little more than those rows.
-        sub = jnp.concatenate([x0[rows], jnp.full((size - rows.size, x0.shape[1]), jnp.nan, x0.dtype)])
+        sub = pad_nan_rows(x0[rows], size)
         # Without its library the full pipeline is one program whatever library the fast path
         # used (the library's arrays are inputs of the program, and their shape is static).
         full = dataclasses.replace(pipeline, library=None)

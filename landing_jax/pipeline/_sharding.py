@@ -31,12 +31,20 @@ def batch_mesh(devices=None) -> Mesh:
     return Mesh(np.array(devices), ("batch",))
 
 
-def for_devices(pipeline: LandingPipeline, mesh: Mesh) -> LandingPipeline:
-    """`pipeline` as it must run on the devices of `mesh`: on several CPU (host) devices with
-    `chunked_lapack`, since their programs run at once and whole-batch LAPACK calls could then
-    deadlock XLA's CPU backend (`landing_jax.bvp._lapack`); elsewhere unchanged."""
-    if mesh.size > 1 and all(d.platform == "cpu" for d in mesh.devices.flat):
+def at_once(pipeline: LandingPipeline, platforms) -> LandingPipeline:
+    """`pipeline` as it must run when several of its programs run at once on devices of
+    `platforms` (several devices, or host threads on one): on CPUs with `chunked_lapack`, since
+    whole-batch LAPACK calls running at once deadlock XLA's CPU backend
+    (`landing_jax.bvp._lapack`); elsewhere unchanged."""
+    if all(platform == "cpu" for platform in platforms):
         return dataclasses.replace(pipeline, chunked_lapack=True)
+    return pipeline
+
+
+def for_devices(pipeline: LandingPipeline, mesh: Mesh) -> LandingPipeline:
+    """`pipeline` as it must run on the devices of `mesh` (`at_once` where there are several)."""
+    if mesh.size > 1:
+        return at_once(pipeline, [d.platform for d in mesh.devices.flat])
     return pipeline
 
 

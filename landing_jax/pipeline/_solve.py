@@ -7,11 +7,11 @@ import jax.numpy as jnp
 from jax.sharding import Mesh
 from jaxtyping import ArrayLike
 
-from .._batching import _validated_x0, bucket_size, pad_rows
+from .._batching import _validated_x0, bucket_size, pad_nan_rows, pad_rows
 from .._concurrent import default_workers, map_concurrently
 from ._cascade import run_full, solve_cascade
 from ._pipeline import LandingPipeline, _resolve_pipeline
-from ._sharding import batch_mesh
+from ._sharding import at_once, batch_mesh
 from ._solution import LandingSolution
 
 #: `solve` splits a batch into concurrent sub-batches only where each has at least this many
@@ -34,10 +34,8 @@ def solve_parts(pipeline: LandingPipeline, x0, mesh: Mesh | None, workers: int) 
     if parts == 1:
         return solve_cascade(pipeline, x0, mesh)
     size = -(-batch // parts)
-    x0 = jnp.concatenate([x0, jnp.full((size * parts - batch, x0.shape[1]), jnp.nan, x0.dtype)])
-    if jax.default_backend() == "cpu":
-        # Programs running at once must not make whole-batch LAPACK calls (see `_sharding`).
-        pipeline = dataclasses.replace(pipeline, chunked_lapack=True)
+    x0 = pad_nan_rows(x0, size * parts)
+    pipeline = at_once(pipeline, [jax.default_backend()])
     solutions = map_concurrently(lambda k: solve_cascade(pipeline, x0[k * size : (k + 1) * size], mesh),
                                  range(parts), parts)
     return jax.tree.map(lambda *a: jnp.concatenate(a)[:batch], *solutions)
