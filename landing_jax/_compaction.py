@@ -10,6 +10,7 @@ Shapes stay static (each level is its own traced loop body).
 
 from collections.abc import Callable, Sequence
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -48,3 +49,17 @@ def compaction_sizes(batch: int, fractions: Sequence[float], smallest: int = 1) 
     """
     sizes = {int(round(f * batch)) for f in fractions}
     return tuple(sorted((k for k in sizes if k >= max(1, smallest)), reverse=True))
+
+
+class Compaction(eqx.Module):
+    """Where a batched loop moves its last running rows into smaller batches: sub-batches of
+    round(f * B) rows for each of `fractions`, none below `min_rows` (a loop body on a few rows
+    costs more compile time than it saves run time). An execution choice: answers do not
+    depend on it."""
+
+    fractions: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
+    min_rows: int = eqx.field(static=True, default=8)
+
+    def sizes(self, batch: int) -> tuple[int, ...]:
+        """The sub-batch sizes of a loop over `batch` rows, largest first."""
+        return compaction_sizes(batch, self.fractions, self.min_rows)

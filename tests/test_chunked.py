@@ -9,7 +9,7 @@ import numpy as np
 from helpers import DampedPendulum
 
 from landing_jax._chunked import update_rows
-from landing_jax.bvp import CollocationSolver
+from landing_jax.bvp import CollocationSolver, LapackStaircase
 from landing_jax.continuation import AdaptiveMarch, adaptive_march
 from landing_jax.ocp import PontryaginBVP
 
@@ -48,7 +48,7 @@ def test_refreshing_only_the_rows_that_ask_gives_the_whole_batch_answers():
     tf = jnp.full(8, 3.0)
 
     def run(chunk):
-        solver = CollocationSolver(tol=1e-5, update_chunk=chunk)
+        solver = CollocationSolver(tol=1e-5, linear_solver=LapackStaircase(update_chunk=chunk))
         control = AdaptiveMarch(start=1e-2, max_trials=30)
         return eqx.filter_jit(lambda x0, tf: adaptive_march(solver, bvp, x0, tf, 41, control))(x0, tf)
 

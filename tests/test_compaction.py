@@ -8,7 +8,7 @@ import numpy as np
 from helpers import DampedPendulum
 from jax import lax
 
-from landing_jax._compaction import compacting_while_loop, compaction_sizes
+from landing_jax._compaction import Compaction, compacting_while_loop, compaction_sizes
 from landing_jax.bvp import CollocationSolver
 from landing_jax.continuation import AdaptiveMarch, adaptive_march
 from landing_jax.ocp import PontryaginBVP
@@ -57,8 +57,8 @@ def test_compacted_newton_and_march_give_the_plain_solutions():
     tf = jnp.full(8, 3.0)
 
     def run(fractions):
-        solver = CollocationSolver(tol=1e-5, compaction=fractions, min_compacted_batch=1)
-        control = AdaptiveMarch(start=1e-2, max_trials=30, compaction=fractions, min_compacted_batch=1)
+        solver = CollocationSolver(tol=1e-5, compaction=Compaction(fractions, 1))
+        control = AdaptiveMarch(start=1e-2, max_trials=30, compaction=Compaction(fractions, 1))
         return eqx.filter_jit(lambda x0, tf: adaptive_march(solver, bvp, x0, tf, 41, control))(x0, tf)
 
     plain, compacted = run(()), run((0.5,))  # 8 rows -> 4 (-> 2 in Newton)

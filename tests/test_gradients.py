@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from helpers import reference_guess, uniform_mesh
 
-from landing_jax.bvp import CollocationSolver, implicit_solution
+from landing_jax.bvp import ChordNewton, CollocationSolver, implicit_solution
 from landing_jax.models import Quadrotor
 from landing_jax.ocp import LandingArgs, PontryaginBVP, path_cost
 
@@ -35,7 +35,7 @@ def problem(reference):
     x0s = jnp.asarray(x0 + np.array(shifts + [np.zeros(12)]))  # the centre state is the last row
     batch = x0s.shape[0]
     # The same fixed mesh for every solve, so that the discrete solution is smooth in x0.
-    solver = CollocationSolver(tol=1e-3, max_mesh_refinements=0, newton_tol_factor=1e-6)
+    solver = CollocationSolver(tol=1e-3, max_mesh_refinements=0, newton=ChordNewton(tol_factor=1e-6))
     tau = uniform_mesh(batch, N_NODES)
     weights = jnp.asarray(np.random.default_rng(0).normal(size=(N_NODES, 24)))
 

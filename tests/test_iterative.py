@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from helpers import DampedPendulum, linear_state_guess, uniform_mesh
 
+from landing_jax._compaction import Compaction
 from landing_jax._iterative import AbstractBatchedIteration, iterate
 from landing_jax.bvp import ChordNewton, CollocationSolver
 from landing_jax.continuation import AdaptiveMarch, WarmMarch
@@ -47,9 +48,10 @@ def test_iterate_steps_every_row_until_it_terminates_with_or_without_compaction(
 def test_the_library_loops_are_init_step_terminate_methods():
     for method in (CollocationSolver(), CollocationSolver().newton, WarmMarch(), AdaptiveMarch()):
         assert isinstance(method, AbstractBatchedIteration)
-    newton = CollocationSolver(tol=1e-4, max_iterations=7, chunked_lapack=True).newton
-    assert isinstance(newton, ChordNewton)
-    assert (newton.tol, newton.max_iterations, newton.chunked_lapack) == (1e-4, 7, True)
+    # One Newton configuration, held by the solver (not rebuilt from its options).
+    solver = CollocationSolver(tol=1e-4, newton=ChordNewton(max_iterations=7))
+    assert isinstance(solver.newton, ChordNewton) and solver.newton is solver.newton
+    assert solver.newton.max_iterations == 7 and solver.problem(None).tol == 1e-4
 
 
 def test_a_newton_step_leaves_terminated_rows_unchanged_so_stepping_by_hand_equals_the_loop():
@@ -61,25 +63,27 @@ def test_a_newton_step_leaves_terminated_rows_unchanged_so_stepping_by_hand_equa
     y = jnp.asarray(np.stack([linear_state_guess(x, np.zeros(2), np.asarray(tau[0])) for x in x0]))
     p = jnp.zeros((batch, 0))
     args = LandingArgs(jnp.asarray(x0), jnp.full(batch, 3.0))
-    newton = CollocationSolver(tol=1e-5, compaction=(0.5,), min_compacted_batch=1).newton
-    shapes = jax.eval_shape(lambda: newton.factor(bvp, tau, y, p, args, newton.residual(bvp, tau, y, p, args)))
+    solver = CollocationSolver(tol=1e-5, compaction=Compaction((0.5,), 1))
+    newton, problem = solver.newton, solver.problem(bvp)
+    shapes = jax.eval_shape(lambda: jax.vmap(problem.linear.factor, in_axes=(None, 0, 0, 0, 0, 0, None))(
+        bvp, tau, y, p, args, newton.residual(bvp, tau, y, p, args), False))
     lu = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
     active, refresh = jnp.ones(batch, bool), jnp.ones(batch, bool)
 
-    init = eqx.filter_jit(lambda: newton.init(bvp, tau, y, p, args, active, lu, refresh))
-    step = eqx.filter_jit(lambda s: newton.step(bvp, s))
+    init = eqx.filter_jit(lambda: newton.init(problem, tau, y, p, args, active, lu, refresh))
+    step = eqx.filter_jit(lambda s: newton.step(problem, s))
     state = init()
     for _ in range(newton.max_iterations + 1):
-        done = np.asarray(newton.terminate(bvp, state))
+        done = np.asarray(newton.terminate(problem, state))
         if done.all():
             break
         new = step(state)
         for leaf_old, leaf_new in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(new)):
             np.testing.assert_array_equal(np.asarray(leaf_new)[done], np.asarray(leaf_old)[done])
         state = new
-    assert np.all(np.asarray(newton.terminate(bvp, state)))
+    assert np.all(np.asarray(newton.terminate(problem, state)))
 
-    looped = eqx.filter_jit(lambda: newton.run(bvp, tau, y, p, args, active, lu, refresh))()
+    looped = eqx.filter_jit(lambda: newton.run(problem, tau, y, p, args, active, lu, refresh, sizes=(4, 2)))()
     np.testing.assert_array_equal(np.asarray(looped.status), np.asarray(state.status))
     np.testing.assert_array_equal(np.asarray(looped.iterations), np.asarray(state.iterations))
     ok = np.isfinite(x0[:, 0])

@@ -9,7 +9,7 @@ import pytest
 from helpers import hamiltonian_along, lq_problem, observed_orders, reference_guess, simpson_cost, uniform_mesh
 
 from landing_jax import Status
-from landing_jax.bvp import CollocationSolver
+from landing_jax.bvp import ChordNewton, CollocationSolver, KernelStaircase, LapackStaircase, _kernel
 from landing_jax.models import Quadrotor
 from landing_jax.ocp import LandingArgs, PontryaginBVP
 
@@ -33,7 +33,7 @@ def test_fixed_time_error_falls_at_fourth_order_as_the_mesh_doubles():
     model = lq_problem()
     x0, tf = np.array([[1.5, -0.8]]), 2.0
     # No mesh refinement: the order is that of the scheme on the given uniform meshes.
-    solver = CollocationSolver(tol=1e-2, max_mesh_refinements=0, newton_tol_factor=1e-9)
+    solver = CollocationSolver(tol=1e-2, max_mesh_refinements=0, newton=ChordNewton(tol_factor=1e-9))
     errors = []
     for n_nodes in (11, 21, 41, 81):
         sol = _lq_fixed(n_nodes, x0, tf, solver)
@@ -74,27 +74,27 @@ def test_refinement_rounds_resolve_only_the_paths_above_tol():
     np.testing.assert_allclose(np.asarray(refined.tau[2]), np.asarray(alone.tau[0]), rtol=0, atol=1e-12)
 
 
-def test_the_answers_do_not_depend_on_the_batch_chunk():
-    """The per-path pieces in chunks of 2 rows (5 rows: two chunks and a padded one) or of the
-    whole batch: the same statuses, iterations and solutions; a bad chunk size is refused."""
+def test_the_answers_do_not_depend_on_how_the_lapack_path_splits_its_calls():
+    """Whole-batch LAPACK calls, or chunked calls with refreshes 2 rows at a time (5 rows: a
+    padded chunk): the same statuses, iterations and solutions to rounding."""
     x0 = np.array([[1.5, -0.8], [0.05, 0.02], [3.0, 2.0], [np.nan, 0.0], [-2.0, 1.0]])
-    whole = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, batch_chunk=None))
-    chunked = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, batch_chunk=2))
+    whole = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, linear_solver=LapackStaircase()))
+    split = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, linear_solver=LapackStaircase(2, chunked=True)))
     for name in ("status", "iterations", "jacobians", "mesh_refinements"):
-        np.testing.assert_array_equal(np.asarray(getattr(chunked, name)), np.asarray(getattr(whole, name)))
-    assert int(whole.status[3]) == Status.NONFINITE and np.asarray(whole.mesh_refinements).max() == 1
+        np.testing.assert_array_equal(np.asarray(getattr(split, name)), np.asarray(getattr(whole, name)))
     ok = np.isfinite(x0[:, 0])
-    np.testing.assert_allclose(np.asarray(chunked.y)[ok], np.asarray(whole.y)[ok], rtol=0, atol=1e-12)
-    with pytest.raises(ValueError, match="batch chunk"):
-        _lq_fixed(11, x0, 2.0, CollocationSolver(batch_chunk=0))
+    assert int(whole.status[3]) == Status.NONFINITE and np.asarray(whole.mesh_refinements).max() == 1
+    np.testing.assert_allclose(np.asarray(split.y)[ok], np.asarray(whole.y)[ok], rtol=0, atol=1e-12)
 
 
+@pytest.mark.skipif(not _kernel.available(), reason="the compiled kernels are not installed")
 def test_the_compiled_staircase_kernels_give_the_lapack_path_s_answers():
-    """Newton with the compiled factorisation and substitution (`staircase_kernel=True`) or
-    the jnp/LAPACK ones: the same statuses, iterations and solutions to rounding."""
+    """Newton with the compiled factorisation and substitution (`KernelStaircase`) or the
+    jnp/LAPACK ones (`LapackStaircase`): the same statuses, iterations and solutions to
+    rounding."""
     x0 = np.array([[1.5, -0.8], [0.05, 0.02], [3.0, 2.0], [np.nan, 0.0], [-2.0, 1.0]])
-    kernel = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, staircase_kernel=True))
-    lapack = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, staircase_kernel=False))
+    kernel = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, linear_solver=KernelStaircase()))
+    lapack = _lq_fixed(11, x0, 2.0, CollocationSolver(tol=1e-4, linear_solver=LapackStaircase()))
     for name in ("status", "iterations", "jacobians", "mesh_refinements"):
         np.testing.assert_array_equal(np.asarray(getattr(kernel, name)), np.asarray(getattr(lapack, name)))
     ok = np.isfinite(x0[:, 0])

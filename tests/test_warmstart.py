@@ -154,8 +154,9 @@ def _two_warm_starts(library):
     tau = jnp.linspace(0.0, 1.0, 41)
     index = library.nearest(model, x0, 1)[:, 0]
     x_start, y, tf = library.warm_starts(model, bvp.pmp, x0, index, tau)
-    solver = landing_jax.bvp.CollocationSolver(tol=1e-2, max_iterations=8, max_jacobians=3,
-                                               max_mesh_refinements=0, compaction=())
+    newton = landing_jax.bvp.ChordNewton(max_iterations=8, max_jacobians=3)
+    solver = landing_jax.bvp.CollocationSolver(tol=1e-2, newton=newton, max_mesh_refinements=0,
+                                               compaction=landing_jax.bvp.Compaction(()))
     return bvp, x0, tau, x_start, y, tf, solver
 
 

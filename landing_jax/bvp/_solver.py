@@ -8,22 +8,20 @@ pending are done from its start, so that the Newton loop's compaction moves the 
 into a small batch at once.
 """
 
-import dataclasses
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from .._chunked import default_chunk
+from .._compaction import Compaction
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
 from .._tree import where_batch as _where
 from . import _collocation as colloc
 from . import _mesh as mesh
 from . import _staircase as staircase
-from ._kernel import default_kernel
-from ._newton import ChordNewton, NewtonState
+from ._linear import AbstractStaircase, default_staircase
+from ._newton import ChordNewton, NewtonProblem, NewtonState
 from ._problem import AbstractTwoPointBVP
 from ._solution import BVPSolution
 
@@ -45,80 +43,52 @@ class RoundState(eqx.Module):
 class CollocationSolver(AbstractBatchedIteration):
     """Batched Lobatto IIIA collocation with damped chord Newton and static-shape mesh adaptation.
 
-    **Arguments:**
+    **Fields:**
     - `tol`: tolerance on the RMS relative residual of the interpolant on every interval (the
       meaning of solve_bvp's and bvp4c's tolerance).
     - `bc_tol`: tolerance on the boundary residuals (default: `tol`).
-    - `max_iterations`, `max_jacobians`: Newton budget per mesh.
+    - `newton`: the Newton method of every mesh round (`ChordNewton`: its stopping factor,
+      chord and line-search constants and budgets).
     - `max_mesh_refinements`: how many times a path whose error estimate is above `tol` is
       re-solved on a mesh of the same size that equidistributes the error.
-    - `exact_midpoint_jacobian`: evaluate the RHS Jacobian at interval midpoints (else average).
     - `adapt_initial_mesh`: before Newton, move the nodes to equidistribute the error estimate
       of the initial guess. Worth it for warm starts (a guess near a solution has nearly the
       solution's error profile), so that N nodes go where the error is.
-    - `newton_tol_factor`: Newton stops when the relative midpoint residual is below this times
-      `tol` (solve_bvp uses 0.05).
-    - `chord_contraction`: the factorised Jacobian is kept while full steps shrink the Newton
-      step by at least this factor; otherwise it is recomputed.
     - `estimate_error`: compute the error estimate after Newton. Without it (for intermediate
       continuation steps, whose solutions are only warm starts) `error` and `rms_residuals` are
       NaN, no path is TOLERANCE_NOT_MET, and SUCCESS means that Newton converged with the
       boundary residuals within `bc_tol`; the program is smaller and each solve cheaper.
-    - `compaction`, `min_compacted_batch`: once no more than these fractions of the batch are
-      still iterating, the Newton loop goes on with them alone in a batch of that size (sizes
-      below `min_compacted_batch` are not used): an iteration's residuals and bookkeeping cost
-      the whole batch (and with `update_chunk=None` its Jacobian refreshes too).
-    - `chunked_lapack`: run the batched LAPACK calls of the factorisations and solves in
-      sub-batches of a few matrices (`landing_jax.bvp._lapack`), as two or more host devices
-      need: whole-batch calls there can deadlock XLA's CPU backend.
-    - `batch_chunk`: the Jacobians, factorisations and substitutions run as a loop over chunks
-      of this many paths, vmapped within a chunk (`landing_jax._chunked`: on CPU the
-      intermediates of a whole-batch vmap of a large batch on a fine mesh do not fit in
-      cache); None (the default) vmaps the whole batch; "auto" is 4 on CPU and None on other
-      backends. The answers do not depend on it; which is faster does (docs/results.md).
-    - `update_chunk`: a Newton iteration computes new Jacobians and factorisations for the
-      rows that ask for them only, this many at a time (`landing_jax._chunked.update_rows`);
-      None computes them for the whole batch, vmapped, and keeps the rows' old ones where not
-      asked for (the parallelism of a GPU); "auto" (the default) is 4 on CPU, None on others.
-    - `staircase_kernel`: factorise and substitute with the compiled CPU kernels
-      (`landing_jax.bvp._kernel`: the same elimination, one call per batch instead of a scan of
-      small LAPACK calls); "auto" (the default) uses them on a CPU backend when they are
-      installed, the jnp/LAPACK path elsewhere. The answers agree to rounding.
+    - `linear_solver`: how the staircase systems are factorised and solved on this machine
+      (`KernelStaircase`, `LapackStaircase`; None: `default_staircase()`). Execution only:
+      the answers agree to rounding.
+    - `compaction`: where the Newton loop moves its last running rows into smaller batches
+      (an iteration's residuals and bookkeeping cost the whole batch). Execution only.
 
+    The tolerances are arrays in the compiled programs (changing one does not recompile).
     `solve` is the entry point. `init`, `step` and `terminate` are its mesh rounds, a batched
     iteration (`landing_jax._iterative`) whose every step runs `newton`, itself one.
     """
 
     tol: float = 1e-3
     bc_tol: float | None = None
-    max_iterations: int = eqx.field(static=True, default=20)
-    max_jacobians: int = eqx.field(static=True, default=8)
+    newton: ChordNewton = ChordNewton()
     max_mesh_refinements: int = eqx.field(static=True, default=2)
-    line_search_trials: int = eqx.field(static=True, default=4)
-    exact_midpoint_jacobian: bool = eqx.field(static=True, default=False)
     adapt_initial_mesh: bool = eqx.field(static=True, default=False)
-    newton_tol_factor: float = 0.05
-    chord_contraction: float = 0.5
-    sigma: float = 0.2
-    backtrack: float = 0.5
     estimate_error: bool = eqx.field(static=True, default=True)
-    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25,))
-    min_compacted_batch: int = eqx.field(static=True, default=8)
-    chunked_lapack: bool = eqx.field(static=True, default=False)
-    batch_chunk: int | None | str = eqx.field(static=True, default=None)
-    update_chunk: int | None | str = eqx.field(static=True, default="auto")
-    staircase_kernel: bool | str = eqx.field(static=True, default="auto")
+    linear_solver: AbstractStaircase | None = None
+    compaction: Compaction = Compaction((0.25,), 8)
 
     @property
-    def newton(self) -> ChordNewton:
-        """The Newton method of every round, with this solver's options."""
-        options = {f.name: getattr(self, f.name) for f in dataclasses.fields(ChordNewton)}
-        return ChordNewton(**{**options, "batch_chunk": default_chunk(self.batch_chunk),
-                              "update_chunk": default_chunk(self.update_chunk),
-                              "staircase_kernel": default_kernel(self.staircase_kernel)})
+    def linear(self) -> AbstractStaircase:
+        """The staircase solver: `linear_solver`, or this machine's default."""
+        return default_staircase() if self.linear_solver is None else self.linear_solver
+
+    def problem(self, bvp: AbstractTwoPointBVP) -> NewtonProblem:
+        """What the Newton iterations of a solve of `bvp` are about (`NewtonProblem`)."""
+        return NewtonProblem(bvp, self.tol, self.tol if self.bc_tol is None else self.bc_tol, self.linear)
 
     def _adapt_mesh_to_guess(self, bvp, tau, y, p, args):
-        res = self.newton.residual(bvp, tau, y, p, args)
+        res = ChordNewton.residual(bvp, tau, y, p, args)
         errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
             bvp, tau, y, p, args, res.f, res.f_mid, res.interior
         )
@@ -241,7 +211,7 @@ class CollocationSolver(AbstractBatchedIteration):
         TOLERANCE_NOT_MET, MAX_ITERATIONS or Newton's), error estimate and residuals, and the
         given counts."""
         tau = state.tau
-        newton_res, bc_res, converged, finite = self.newton.converged(bvp, tau, state.res)
+        newton_res, bc_res, converged, finite = self.newton.converged(self.problem(bvp), tau, state.res)
         finite = finite & jnp.all(jnp.isfinite(state.y), axis=(1, 2))
         if self.estimate_error:
             errors = jax.vmap(mesh.rms_residuals, in_axes=(None, 0, 0, 0, 0, 0, 0, 0))(
@@ -270,7 +240,7 @@ class CollocationSolver(AbstractBatchedIteration):
         batch = y.shape[0]
         dtype = y.dtype
         nan = lambda shape: jnp.full(shape, jnp.nan, dtype)
-        res_shape = jax.eval_shape(lambda: self.newton.residual(bvp, tau, y, p, args))
+        res_shape = jax.eval_shape(lambda: ChordNewton.residual(bvp, tau, y, p, args))
         res = jax.tree_util.tree_map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), res_shape)
         zeros = jnp.zeros(batch, jnp.int32)
         step = jnp.zeros(y.shape[:2] + (bvp.n_state + bvp.n_params,), dtype)
@@ -302,8 +272,9 @@ class CollocationSolver(AbstractBatchedIteration):
             refresh = refresh | move  # a new mesh needs a new Jacobian
         # The residual of every pending row at its guess (round 0) or on its new mesh; the rows
         # that are not pending keep theirs, as a step of the rounds must leave them unchanged.
-        res = _where(pending, self.newton.residual(bvp, tau, y, old.p, old.args), old.res)
-        state = self.newton.run(bvp, tau, y, old.p, old.args, pending, old.lu, refresh, res)
+        res = _where(pending, ChordNewton.residual(bvp, tau, y, old.p, old.args), old.res)
+        state = self.newton.run(self.problem(bvp), tau, y, old.p, old.args, pending, old.lu, refresh, res,
+                                self.compaction.sizes(y.shape[0]))
         update = self._assess(bvp, state, c.iterations + state.iterations,
                               c.jacobians + state.jacobians, c.rounds + 1)
         # Newton leaves the factors of the rows that are not pending as they were (they are done

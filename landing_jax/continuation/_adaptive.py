@@ -17,7 +17,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .._compaction import compaction_sizes
+from .._compaction import Compaction
 from .._iterative import AbstractBatchedIteration, iterate
 from .._tree import where_batch as _where
 from ..bvp import BVPSolution, CollocationSolver
@@ -55,10 +55,8 @@ class AdaptiveMarch(AbstractBatchedIteration):
     min_ratio: float = 1.01
     fast_iterations: int = 4
     max_trials: int = eqx.field(static=True, default=60)
-    # Sub-batch sizes (fractions of the batch) that the last running paths move to; sizes
-    # below `min_compacted_batch` rows are not used.
-    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25, 0.0625))
-    min_compacted_batch: int = eqx.field(static=True, default=8)
+    # Where the last running paths move to smaller batches (`Compaction`).
+    compaction: Compaction = Compaction((0.25, 0.0625), 8)
 
     def init(self, problem: MarchProblem, x0, tf, n_nodes: int, active) -> _AdaptiveState:
         """The state before the first trial, whose guess is the paper's straight line."""
@@ -163,7 +161,7 @@ def adaptive_march(
     """
     problem = MarchProblem(solver, bvp)
     state = control.init(problem, x0, tf, n_nodes, active)
-    sizes = compaction_sizes(x0.shape[0], control.compaction, control.min_compacted_batch)
+    sizes = control.compaction.sizes(x0.shape[0])
     c = iterate(control, problem, state, sizes)
     return MarchResult(c.sol, c.reached, c.failed_step, c.failed_status, c.trials,
                        c.iterations, c.jacobians)

@@ -28,16 +28,16 @@ landing from x_s.
 """
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .._chunked import chunked_vmap, update_rows
-from .._compaction import compaction_sizes
+from .._chunked import update_rows
+from .._compaction import Compaction
 from .._iterative import AbstractBatchedIteration, iterate
 from .._status import Status
 from .._tree import where_batch as _where
 from ..bvp import BVPSolution, CollocationSolver
-from ..bvp import _staircase as staircase
 from ..ocp import LandingArgs, PontryaginBVP
 from ._marching import MarchProblem, MarchResult, initial_carry
 
@@ -81,8 +81,7 @@ class WarmMarch(AbstractBatchedIteration):
     converged_is_enough: bool = eqx.field(static=True, default=True)
     # The last running rows move to sub-batches of these fractions of the batch (most rows
     # reach x0 in a few trials, a few need many: `compacting_while_loop`).
-    compaction: tuple[float, ...] = eqx.field(static=True, default=(0.25, 0.0625))
-    min_compacted_batch: int = eqx.field(static=True, default=8)
+    compaction: Compaction = Compaction((0.25, 0.0625), 8)
 
     def full_budget(self, n_starts: int) -> int:
         """The trials a row may use over `n_starts` starts without a `trial_budget`: all of
@@ -139,9 +138,9 @@ class WarmMarch(AbstractBatchedIteration):
         dx = c.x_target - c.x_start
         x_s = c.x_start + s_try[:, None] * dx
         tangent = lambda lu, dx: _tangent(solver, bvp, lu, dx, prev.tau.shape[1])
-        chunk = solver.newton.update_chunk
+        chunk = solver.linear.update_chunk
         if chunk is None:
-            dy, dp = chunked_vmap(tangent, solver.newton.batch_chunk)(prev.lu, dx)
+            dy, dp = jax.vmap(tangent)(prev.lu, dx)
         else:  # the rows that step from a factorisation only
             dy, dp = update_rows(tangent, chunk, c.running & c.has_lu,
                                  (jnp.zeros_like(prev.y), jnp.zeros_like(prev.p)), prev.lu, dx)
@@ -236,7 +235,7 @@ def warm_march(
         raise ValueError("warm_march continues free-time extremals; pass a free-time BVP")
     problem = MarchProblem(solver, bvp)
     state = control.init(problem, x_start, tau, y, tf, x_target, active, trial_budget)
-    sizes = compaction_sizes(x_start.shape[0], control.compaction, control.min_compacted_batch)
+    sizes = control.compaction.sizes(x_start.shape[0])
     c = iterate(control, problem, state, sizes)
     return MarchResult(c.sol, c.reached, c.failed_step, c.failed_status, c.trials, c.iterations,
                        c.jacobians)
@@ -246,8 +245,7 @@ def _tangent(solver: CollocationSolver, bvp: PontryaginBVP, lu, dx, n_nodes: int
     """Return dz/ds = G_z^-1 (dx, 0, ..., 0) for one row: (dy (N, n), dp (n_p,))."""
     n = bvp.n_state
     zero = jnp.zeros((n_nodes - 1, n + bvp.n_params), dx.dtype)
-    dz = staircase.solve(lu, dx, zero, jnp.zeros(n + bvp.n_params - bvp.n_left, dx.dtype),
-                         chunked=solver.chunked_lapack, kernel=solver.newton.staircase_kernel)
+    dz = solver.linear.solve(lu, dx, zero, jnp.zeros(n + bvp.n_params - bvp.n_left, dx.dtype))
     return dz[:, :n], dz[0, n:]
 
 

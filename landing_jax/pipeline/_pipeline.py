@@ -23,10 +23,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from .._compaction import Compaction
 from .._status import Status
 from .._tree import where_batch
-from ..bvp import CollocationSolver, implicit_solution
+from ..bvp import ChordNewton, CollocationSolver, implicit_solution
 from ..bvp._collocation import _rhs_on
+from ..bvp._linear import AbstractStaircase
 from ..bvp._mesh import hermite_evaluate
 from ..continuation import (
     AdaptiveMarch,
@@ -141,17 +143,8 @@ class LandingPipeline(eqx.Module):
     - `warm_mesh_refinements`: mesh refinement rounds (on `n_nodes` nodes) of the fast path's
       final solve; the rows still above tol then get the (2N - 1)-node solve, as in `__call__`.
       Each round is one more Newton solver in the compiled program.
-    - `staircase_kernel`: `CollocationSolver(staircase_kernel=)` of every solver (the compiled
-      CPU kernels of the factorisations and substitutions; "auto", the default: where installed,
-      on CPU).
-    - `chunked_lapack`: the solvers' batched LAPACK calls run in sub-batches of a few
-      matrices (`CollocationSolver(chunked_lapack=True)`), which two or more host devices need:
-      with whole-batch calls their programs can deadlock in XLA's CPU backend.
-    - `batch_chunk`: `CollocationSolver(batch_chunk=)` of every solver: rows per chunk of
-      their Jacobians, factorisations and substitutions (None, the default: whole batches;
-      "auto": 4 on CPU). `update_chunk`: `CollocationSolver(update_chunk=)` of every solver
-      (rows per chunk of the Jacobian refreshes of the rows that ask for one; "auto", the
-      default: 4 on CPU, None, the whole batch, elsewhere).
+    - `linear_solver`: `CollocationSolver(linear_solver=)` of every solver (None: this
+      machine's default, `landing_jax.bvp.default_staircase`).
     """
 
     model: Quadrotor
@@ -181,16 +174,12 @@ class LandingPipeline(eqx.Module):
     warm_other_way_trials: int = eqx.field(static=True, default=16)
     warm_refine_fraction: float = eqx.field(static=True, default=0.125)
     warm_control: WarmMarch = WarmMarch(first_step=0.5)
-    chunked_lapack: bool = eqx.field(static=True, default=False)
-    batch_chunk: int | None | str = eqx.field(static=True, default=None)
-    update_chunk: int | None | str = eqx.field(static=True, default="auto")
-    staircase_kernel: bool | str = eqx.field(static=True, default="auto")
+    linear_solver: AbstractStaircase | None = None
 
     @property
     def _solver_options(self) -> dict:
         """The options that every solver of the pipeline shares."""
-        return dict(chunked_lapack=self.chunked_lapack, batch_chunk=self.batch_chunk,
-                    update_chunk=self.update_chunk, staircase_kernel=self.staircase_kernel)
+        return dict(linear_solver=self.linear_solver)
 
     def __check_init__(self):
         if self.yaw_wrap not in ("none", "predictor", "all"):
@@ -273,8 +262,9 @@ class LandingPipeline(eqx.Module):
 
         fixed = PontryaginBVP(this.model, free_time=False)
         cand_x0_d = jnp.tile(safe_x0_d, (n_cand, 1))
-        march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
-                                         max_jacobians=self.march_max_jacobians,
+        march_solver = CollocationSolver(tol=self.march_tol,
+                                         newton=ChordNewton(max_iterations=self.march_max_iterations,
+                                                            max_jacobians=self.march_max_jacobians),
                                          **self._solver_options)
 
         if self.schedule == "adaptive":
@@ -308,7 +298,7 @@ class LandingPipeline(eqx.Module):
         # Each compacted copy of a Newton loop is one more loop body to compile; on sub-batches
         # of fewer than 32 rows it saves less run time than it costs (docs/results.md).
         return CollocationSolver(tol=self.tol, bc_tol=self.bc_tol, max_mesh_refinements=self.warm_mesh_refinements,
-                                 adapt_initial_mesh=True, min_compacted_batch=32,
+                                 adapt_initial_mesh=True, compaction=Compaction((0.25,), 32),
                                  **self._solver_options)
 
     def warm_front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"] | None = None,
@@ -342,10 +332,11 @@ class LandingPipeline(eqx.Module):
         )(index)
         # Each compacted copy of a Newton loop is one more loop body to compile; on sub-batches
         # of fewer than 32 rows it saves less run time than it costs (docs/results.md).
-        march_solver = CollocationSolver(tol=self.march_tol, max_iterations=self.march_max_iterations,
-                                         max_jacobians=self.march_max_jacobians,
-                                         max_mesh_refinements=0, estimate_error=False, min_compacted_batch=32,
-                                         **self._solver_options)
+        march_solver = CollocationSolver(tol=self.march_tol,
+                                         newton=ChordNewton(max_iterations=self.march_max_iterations,
+                                                            max_jacobians=self.march_max_jacobians),
+                                         max_mesh_refinements=0, estimate_error=False,
+                                         compaction=Compaction((0.25,), 32), **self._solver_options)
         cand_valid = jnp.tile(valid, k)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf,
                            cand_x0, self.warm_control, active=cand_valid,

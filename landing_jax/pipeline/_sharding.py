@@ -21,6 +21,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import ArrayLike
 
 from .._batching import _validated_x0, pad_rows
+from ..bvp._linear import LapackStaircase, default_staircase
 from ._pipeline import LandingPipeline, _resolve_pipeline
 from ._solution import LandingSolution
 
@@ -33,12 +34,15 @@ def batch_mesh(devices=None) -> Mesh:
 
 def at_once(pipeline: LandingPipeline, platforms) -> LandingPipeline:
     """`pipeline` as it must run when several of its programs run at once on devices of
-    `platforms` (several devices, or host threads on one): on CPUs with `chunked_lapack`, since
+    `platforms` (several devices, or host threads on one): on CPUs with chunked LAPACK calls, since
     whole-batch LAPACK calls running at once deadlock XLA's CPU backend
     (`landing_jax.bvp._lapack`); elsewhere unchanged."""
-    if all(platform == "cpu" for platform in platforms):
-        return dataclasses.replace(pipeline, chunked_lapack=True)
-    return pipeline
+    if not all(platform == "cpu" for platform in platforms):
+        return pipeline
+    linear = default_staircase(concurrent=True) if pipeline.linear_solver is None else pipeline.linear_solver
+    if isinstance(linear, LapackStaircase):
+        linear = dataclasses.replace(linear, chunked=True)
+    return dataclasses.replace(pipeline, linear_solver=linear)
 
 
 def for_devices(pipeline: LandingPipeline, mesh: Mesh) -> LandingPipeline:
