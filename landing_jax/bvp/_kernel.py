@@ -11,10 +11,24 @@ and `available()` is False, and the solvers use the jnp/LAPACK path, which is al
 and the one JAX differentiates (these calls have no derivative rules: the implicit derivatives
 in `_implicit` never call them). The kernel runs in its caller's thread and makes no LAPACK
 call, so it is safe on any number of host devices (`_lapack`'s hazard does not arise).
+
+The library is loaded only if its build record (`_staircase_kernel.json`, written by the build)
+vouches for it: the library is the one the build made, its source is the `.cc` beside it (when
+that is there), and it was compiled against the jaxlib this process runs (the XLA FFI ABI). In a
+source tree with a compiler (an editable install) a library that fails the record is rebuilt at
+first use (about 7 s); otherwise, and whenever loading fails, `staircase_kernel="auto"` falls
+back to the jnp/LAPACK path with one warning per process, and `staircase_kernel=True` raises.
 """
 
+import contextlib
 import ctypes
 import functools
+import hashlib
+import importlib.util
+import json
+import os
+import tomllib
+import warnings
 from pathlib import Path
 
 import jax
@@ -26,32 +40,146 @@ _TARGETS = {"factor": "StaircaseFactor", "solve": "StaircaseSolve", "collocation
 _SUFFIX = {jnp.dtype(jnp.float64): "F64", jnp.dtype(jnp.float32): "F32"}
 
 
+class KernelWarning(RuntimeWarning):
+    """The compiled staircase kernels were asked for by `"auto"` and cannot be used."""
+
+
 @functools.cache
-def _registered() -> bool:
-    """Load the compiled library and register its targets with XLA, once; False if absent."""
-    if not _LIBRARY.exists():
-        return False
+def _problem() -> str | None:
+    """Load the compiled library and register its targets with XLA, once: None when done, else
+    why not (a phrase)."""
     try:
-        library = ctypes.cdll.LoadLibrary(str(_LIBRARY))
-    except OSError:
-        return False
-    for base in _TARGETS.values():
+        return _load(_LIBRARY)
+    except Exception as e:  # noqa: BLE001 - whatever a broken install raises, "auto" must fall back
+        return f"loading {_LIBRARY.name} raised {type(e).__name__}: {e}"
+
+
+def _load(library: Path) -> str | None:
+    if not library.exists():
+        return (f"{library.name} is not installed: the install found no C++ compiler, or compiling failed; "
+                "reinstall landing_jax with a C++ compiler on PATH")
+    stale = _untrusted(library)
+    if stale is not None:
+        build = _builder(library)
+        if build is None:
+            return f"{stale}; reinstall landing_jax to rebuild it"
+        with _lock(library):
+            stale = _untrusted(library)  # another process may have rebuilt it while this one waited
+            if stale is not None:
+                failure = build(library.parents[2])
+                if failure is not None:
+                    return f"{stale}, and rebuilding it failed: {failure}"
+                stale = _untrusted(library)
+                if stale is not None:  # the source changed during the build
+                    return f"rebuilt, {stale}"
+    return _register(library)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _untrusted(library: Path) -> str | None:
+    """Why `library`'s build record does not vouch for it, or None if it does."""
+    import jaxlib
+
+    record = library.with_suffix(".json")
+    try:
+        info = json.loads(record.read_text())
+    except FileNotFoundError:
+        return f"{library.name} has no build record {record.name} (built by an older landing_jax, or by hand)"
+    except (OSError, ValueError) as e:
+        return f"{library.name}'s build record {record.name} is unreadable ({e})"
+    if not isinstance(info, dict):
+        return f"{library.name}'s build record {record.name} is not a JSON object"
+    if info.get("library_sha256") != _sha256(library):
+        return f"{library.name} is not the library its build record describes (replaced after the build)"
+    source = library.with_suffix(".cc")
+    if source.exists() and info.get("source_sha256") != _sha256(source):
+        return f"{library.name} is stale: {source.name} changed after it was compiled"
+    if info.get("jaxlib") != jaxlib.__version__:
+        return (f"{library.name} was compiled against jaxlib {info.get('jaxlib')} and this process runs jaxlib "
+                f"{jaxlib.__version__}, whose XLA FFI may differ")
+    return None
+
+
+def _builder(library: Path):
+    """`hatch_build.build` of the source tree that holds `library`, if it is one (an editable
+    install: landing_jax's own pyproject.toml and hatch_build.py two folders up, writable), else
+    None (an installed wheel, whose library only a reinstall replaces)."""
+    root = library.parents[2]
+    script, project = root / "hatch_build.py", root / "pyproject.toml"
+    if not (script.is_file() and project.is_file() and os.access(library.parent, os.W_OK)):
+        return None
+    try:
+        if tomllib.loads(project.read_text()).get("project", {}).get("name") != "landing_jax":
+            return None
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+    spec = importlib.util.spec_from_file_location("_landing_jax_hatch_build", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if (root / module.TARGET).resolve() != library.resolve():
+        return None
+    return module.build
+
+
+@contextlib.contextmanager
+def _lock(library: Path):
+    """Hold a lock beside `library`, so that processes starting at once (pytest's workers)
+    rebuild it once, one after another finding it fresh."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: concurrent rebuilds each replace the files whole
+        yield
+        return
+    with open(library.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
+def _register(library: Path) -> str | None:
+    try:
+        handle = ctypes.cdll.LoadLibrary(str(library))
+    except OSError as e:
+        return f"{library.name} does not load ({e})"
+    functions = {}
+    for base in _TARGETS.values():  # every symbol first: a missing one registers none
         for suffix in _SUFFIX.values():
-            name = base + suffix
-            jax.ffi.register_ffi_target(f"landing_jax_{name}", jax.ffi.pycapsule(getattr(library, name)),
-                                        platform="cpu")
-    return True
+            try:
+                functions[base + suffix] = getattr(handle, base + suffix)
+            except AttributeError:
+                return f"{library.name} has no symbol {base + suffix} (built from another version of the kernels)"
+    for name, function in functions.items():
+        try:
+            jax.ffi.register_ffi_target(f"landing_jax_{name}", jax.ffi.pycapsule(function), platform="cpu")
+        except Exception as e:  # noqa: BLE001 - XLA's error types vary between versions
+            return f"registering {name} with XLA failed ({type(e).__name__}: {e})"
+    return None
+
+
+@functools.cache
+def _warn_fallback(problem: str) -> None:
+    warnings.warn(f"landing_jax cannot use its compiled staircase kernels: {problem}. The solvers use the "
+                  "jnp/LAPACK path (the same answers, slower on CPU); pass staircase_kernel=False to choose "
+                  "it without this warning.", KernelWarning, stacklevel=4)
 
 
 def available() -> bool:
     """Return whether the compiled kernels are installed and load."""
-    return _registered()
+    return _problem() is None
 
 
 def default_kernel(kernel: bool | str) -> bool:
-    """Resolve `"auto"`: the kernels on a CPU backend when they are installed, else not."""
+    """Resolve `"auto"`: the kernels on a CPU backend when they are installed and load, else
+    not (with one warning per process, saying why)."""
     if kernel == "auto":
-        return jax.default_backend() == "cpu" and available()
+        if jax.default_backend() != "cpu":
+            return False
+        problem = _problem()
+        if problem is not None:
+            _warn_fallback(problem)
+        return problem is None
     if not isinstance(kernel, bool):
         raise ValueError(f"staircase_kernel must be True, False or 'auto', not {kernel!r}")
     if kernel:
@@ -60,9 +188,10 @@ def default_kernel(kernel: bool | str) -> bool:
 
 
 def _require() -> None:
-    if not _registered():
-        raise RuntimeError(f"the compiled staircase kernels are not installed ({_LIBRARY} is missing); "
-                           "reinstall landing_jax with a C++ compiler on PATH, or pass staircase_kernel=False")
+    problem = _problem()
+    if problem is not None:
+        raise RuntimeError(f"staircase_kernel=True, but the compiled staircase kernels cannot be used: {problem}. "
+                           "Pass staircase_kernel=False (or 'auto') for the jnp/LAPACK path.")
 
 
 def _target(kind: str, dtype) -> str:
