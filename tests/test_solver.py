@@ -10,6 +10,7 @@ from helpers import hamiltonian_along, lq_problem, observed_orders, reference_gu
 
 from landing_jax import Status
 from landing_jax.bvp import CollocationSolver
+from landing_jax.bvp import _kernel as staircase_kernel
 from landing_jax.models import Quadrotor
 from landing_jax.ocp import LandingArgs, PontryaginBVP
 
@@ -89,6 +90,7 @@ def test_the_answers_do_not_depend_on_the_batch_chunk():
         _lq_fixed(11, x0, 2.0, CollocationSolver(batch_chunk=0))
 
 
+@pytest.mark.skipif(not staircase_kernel.available(), reason="the compiled kernels are not installed")
 def test_the_compiled_staircase_kernels_give_the_lapack_path_s_answers():
     """Newton with the compiled factorisation and substitution (`staircase_kernel=True`) or
     the jnp/LAPACK ones: the same statuses, iterations and solutions to rounding."""
