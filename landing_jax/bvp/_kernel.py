@@ -14,10 +14,14 @@ call, so it is safe on any number of host devices (`_lapack`'s hazard does not a
 
 The library is loaded only if its build record (`_staircase_kernel.json`, written by the build)
 vouches for it: the library is the one the build made, its source is the `.cc` beside it (when
-that is there), and it was compiled against the jaxlib this process runs (the XLA FFI ABI). In a
-source tree with a compiler (an editable install) a library that fails the record is rebuilt at
-first use (about 7 s); otherwise, and whenever loading fails, `staircase_kernel="auto"` falls
-back to the jnp/LAPACK path with one warning per process, and `staircase_kernel=True` raises.
+that is there), and it was compiled against the jaxlib this process runs (the XLA FFI ABI). A
+record beside the library rather than a string inside it: it is read without loading the
+library, which a process cannot unload (and dlopen hands back for the same path even after a
+rebuild), and it holds the library's own hash, so a library and a record that part ways are
+caught. In a source tree with a compiler (an editable install) a library that fails the record
+is rebuilt at first use (one compilation, several seconds, once however many processes start
+at the same time); otherwise, and whenever loading fails, `staircase_kernel="auto"` falls back
+to the jnp/LAPACK path with one warning per process, and `staircase_kernel=True` raises.
 """
 
 import contextlib
@@ -71,7 +75,7 @@ def _load(library: Path) -> str | None:
                     return f"{stale}, and rebuilding it failed: {failure}"
                 stale = _untrusted(library)
                 if stale is not None:  # the source changed during the build
-                    return f"rebuilt, {stale}"
+                    return f"{stale}, even after a rebuild"
     return _register(library)
 
 
@@ -99,7 +103,8 @@ def _untrusted(library: Path) -> str | None:
         return f"{library.name} is stale: {source.name} changed after it was compiled"
     if info.get("jaxlib") != jaxlib.__version__:
         return (f"{library.name} was compiled against jaxlib {info.get('jaxlib')} and this process runs jaxlib "
-                f"{jaxlib.__version__}, whose XLA FFI may differ")
+                f"{jaxlib.__version__}, whose XLA FFI may differ (pip install --no-build-isolation compiles "
+                "against the installed jaxlib)")
     return None
 
 
