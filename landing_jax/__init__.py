@@ -8,9 +8,13 @@ from . import bvp, continuation, data, models, ocp, pipeline, tf_predictor, vali
 from ._devices import use_host_devices
 from ._status import Status, status_messages
 from .pipeline import (
-    LandingPipeline,
+    Execution,
+    ExtremalCheck,
+    Homotopy,
+    LandingProblem,
     LandingSolution,
     VerifiedLanding,
+    WarmStart,
     solve,
     solve_sharded,
     solve_verified,
@@ -18,7 +22,10 @@ from .pipeline import (
 from .validation import Verification, verify
 
 __all__ = [
-    "LandingPipeline",
+    "Execution",
+    "ExtremalCheck",
+    "Homotopy",
+    "LandingProblem",
     "LandingSolution",
     "Status",
     "bvp",
@@ -36,5 +43,6 @@ __all__ = [
     "validation",
     "Verification",
     "VerifiedLanding",
+    "WarmStart",
     "verify",
 ]

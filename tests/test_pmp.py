@@ -296,3 +296,12 @@ def test_the_affine_terminal_set_shortcut_equals_the_projected_null_basis(quadro
     short = np.asarray(jax.vmap(quadrotor_pmp.terminal_conditions)(x, lam))
     projected = np.asarray(jax.vmap(general.terminal_conditions)(x, lam))
     np.testing.assert_array_equal(short, projected)
+
+
+def test_rotor_thrusts_invert_the_rotor_map():
+    # The closed-form inverse of E: E F = u for any controls, and F = E^-1 u elementwise.
+    model = Quadrotor()
+    u = jnp.asarray(np.random.default_rng(0).normal(size=(3, 5, 4)))
+    thrusts = model.rotor_thrusts(u)
+    np.testing.assert_allclose(np.einsum("ij,abj->abi", np.asarray(model.rotor_matrix()), np.asarray(thrusts)),
+                               np.asarray(u), rtol=0, atol=1e-13)

@@ -140,7 +140,10 @@ class ChordNewton(AbstractBatchedIteration):
 
     def step(self, problem: NewtonProblem, s: NewtonState) -> NewtonState:
         """One damped Newton iteration of the rows not done, with a new Jacobian where asked."""
-        s = lax.cond(jnp.any(~s.done & s.refresh), self._refresh_jacobian, lambda _, s: s, problem, s)
+        # A lambda, not the bound method: lax.cond hashes its branches, and this method's constants
+        # are arrays in a compiled program.
+        refresh = lambda p, s: self._refresh_jacobian(p, s)
+        s = lax.cond(jnp.any(~s.done & s.refresh), refresh, lambda _, s: s, problem, s)
         alpha, accepted, (y_new, p_new, res_new, step_new, cost_new) = self._line_search(problem, s)
         live = ~s.done
         _, _, converged, finite = self.converged(problem, s.tau, res_new)

@@ -150,10 +150,18 @@ class Quadrotor(AbstractOptimalControlProblem):
         return jnp.array([[1, 1, 1, 1], [0, arm, 0, -arm], [-arm, 0, arm, 0], [c, -c, c, -c]], dtype=float)
 
     def rotor_thrusts(self, u: Float[Array, "*batch 4"]) -> Float[Array, "*batch 4"]:
-        """Return F = E^-1 u, the individual rotor thrusts, for controls of shape (..., 4)."""
-        return jnp.linalg.solve(self.rotor_matrix(), jnp.moveaxis(u, -1, 0).reshape(4, -1)).T.reshape(
-            u.shape
-        )
+        """Return F = E^-1 u, the individual rotor thrusts, for controls of shape (..., 4).
+
+        E's inverse in closed form (no LAPACK call: a compiled program that holds one cannot be
+        reloaded from a cache before LAPACK's handlers are registered, and batched LAPACK calls
+        running at once can deadlock XLA's CPU backend): with s = u1, t = u4 / c, the sums
+        F1 + F3 = (s + t) / 2 and F2 + F4 = (s - t) / 2, and the differences F3 - F1 = u3 / l,
+        F2 - F4 = u2 / l."""
+        arm, c = self.arm_length, self.torque_coefficient
+        u1, u2, u3, u4 = (u[..., i] for i in range(4))
+        odd, even = 0.5 * (u1 + u4 / c), 0.5 * (u1 - u4 / c)
+        d31, d24 = u3 / arm, u2 / arm
+        return jnp.stack([0.5 * (odd - d31), 0.5 * (even + d24), 0.5 * (odd + d31), 0.5 * (even - d24)], axis=-1)
 
 
 def sample_initial_states(key: Key[Array, ""], n: int, bounds: np.ndarray = INITIAL_SET_BOUNDS):

@@ -1,88 +1,233 @@
-"""`solve`: the paper's method end to end, for one state or a batch."""
+"""`solve`: the paper's method end to end, for one state or a batch, behind every door.
+
+Every way in runs the same cascade (`_cascade`) through the same compiled programs
+(`_programs`): concrete arrays, `jax.grad`, `jax.jvp`, `jax.vmap`, `jax.jit`, one device or a
+mesh. Under a transformation the cascade, which looks at concrete values to choose what to
+solve next, runs as a host callback (`jax.pure_callback`) on the concrete inputs; its
+extremals then enter `LandingPipeline.conclude`, which is differentiable by the implicit
+function theorem at each converged extremal. So the primal values are those of `solve` on
+concrete arrays, and the derivative is the derivative of the extremal that `solve` returns:
+the gradient of the cost is lambda(0).
+"""
 
 import dataclasses
+import functools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jax.sharding import Mesh
+import numpy as np
 from jaxtyping import ArrayLike
 
-from .._batching import _validated_x0, bucket_size, pad_nan_rows, pad_rows
-from .._concurrent import default_workers, map_concurrently
-from ._cascade import run_full, solve_cascade
-from ._pipeline import LandingPipeline, _resolve_pipeline
-from ._sharding import at_once, batch_mesh
+from .._batching import _validated_x0
+from .._concurrent import map_concurrently
+from ._cascade import cascade
+from ._config import LandingProblem, WarmStart
+from ._execution import Execution, default_execution, for_concurrency
+from ._programs import compile_in_background, fields_of, is_dynamic, program
 from ._solution import LandingSolution
-
-#: `solve` splits a batch into concurrent sub-batches only where each has at least this many
-#: rows: smaller programs gain little from the overlap and compile another batch size.
-MIN_PART_ROWS = 16
+from ._stages import Candidates, Extremals, LandingPipeline
 
 
-def part_count(batch: int, workers: int) -> int:
-    """Return the number of concurrent sub-batches `solve` splits a padded batch of `batch`
-    rows into: `workers`, or fewer where the sub-batches would hold under `MIN_PART_ROWS`."""
-    return max(1, min(workers, batch // MIN_PART_ROWS))
+@functools.cache
+def default_problem() -> LandingProblem:
+    """The shipped problem: the paper's quadrotor, the shipped t_f network, 81 nodes."""
+    return LandingProblem()
 
 
-def solve_parts(pipeline: LandingPipeline, x0, mesh: Mesh | None, workers: int) -> LandingSolution:
-    """Return `solve_cascade(pipeline, x0, mesh)`, computed as `part_count(B, workers)`
-    sub-batches of equal size (the last padded with NaN rows, which fail alone as bad input and
-    cost little) that run at once in host threads (`map_concurrently`)."""
-    batch = x0.shape[0]
-    parts = part_count(batch, workers)
-    if parts == 1:
-        return solve_cascade(pipeline, x0, mesh)
-    size = -(-batch // parts)
-    x0 = pad_nan_rows(x0, size * parts)
-    pipeline = at_once(pipeline, [jax.default_backend()])
-    solutions = map_concurrently(lambda k: solve_cascade(pipeline, x0[k * size : (k + 1) * size], mesh),
-                                 range(parts), parts)
-    return jax.tree.map(lambda *a: jnp.concatenate(a)[:batch], *solutions)
+@functools.cache
+def default_warm_start() -> WarmStart:
+    """The shipped warm start: the shipped library of 511 solved landings."""
+    return WarmStart()
 
 
-def solve(x0: ArrayLike, pipeline: LandingPipeline | None = None, *, workers: int | None = None,
-          **options) -> LandingSolution:
+def _shard(fn, mesh):
+    """`fn(pipeline, *arrays)` with the arrays' rows split over the devices of `mesh`."""
+    if mesh is None:
+        return fn
+    spec = jax.sharding.PartitionSpec("batch")
+
+    def sharded(pipeline, *arrays):
+        # check_vma=False: every device's rows are independent problems; nothing is shared.
+        return jax.shard_map(lambda p, *a: fn(p, *a), mesh=mesh, in_specs=(jax.sharding.PartitionSpec(),) +
+                             (spec,) * len(arrays), out_specs=spec, check_vma=False)(pipeline, *arrays)
+
+    return sharded
+
+
+def _pad_candidates_np(c: Candidates) -> Candidates:
+    """`pad_candidates` on the host (no program): the first node repeated to 2N - 1 nodes."""
+    n = c.tau.shape[1]
+    rep = lambda a: np.concatenate([np.repeat(np.asarray(a)[:, :1], n - 1, axis=1), np.asarray(a)], axis=1)
+    return eqx.tree_at(lambda c: (c.tau, c.y, c.f), c, (rep(c.tau), rep(c.y), rep(c.f)))
+
+
+class Stages:
+    """The compiled programs of one configuration (`LandingPipeline`, `Execution`, dtype),
+    behind the calls the cascade makes: `warm(x0, turn, budget)` and `full(x0)` return
+    `Extremals` of `execution.rows` (`fallback_rows`) rows; `conclude(x0, e)` the solution."""
+
+    def __init__(self, pipeline: LandingPipeline, execution: Execution, dtype):
+        self.pipeline = pipeline
+        d = execution.devices
+        rows, fallback = execution.rows * d, execution.fallback_rows * d
+        n_nodes, k = pipeline.problem.n_nodes, pipeline.warm.neighbours
+        shape = lambda *s, dt=dtype: jax.ShapeDtypeStruct(s, jnp.dtype(dt))
+        x0, idx = shape(rows, 12), shape(rows, dt=jnp.int32)
+        kr, ints = k * rows, jnp.int32
+        cand = lambda n: Candidates(x0=x0, in_status=idx, tau=shape(kr, n), y=shape(kr, n, 24), f=shape(kr, n, 24),
+                                    p=shape(kr, 1), status=shape(kr, dt=ints), error=shape(kr),
+                                    iterations=shape(kr, dt=ints), march_x0=shape(kr, 12), cand_tf=shape(kr),
+                                    cand_turn=shape(kr), cand_valid=shape(kr, dt=bool),
+                                    march_iterations=shape(kr, dt=ints), march_steps=shape(kr, dt=ints))
+        m = 2 * n_nodes - 1
+        ext = Extremals(tau=shape(rows, m), y=shape(rows, m, 24), p=shape(rows, 1), status=idx, cost=shape(rows),
+                        turn=shape(rows), error=shape(rows), iterations=idx, homotopy_steps=idx, candidate=idx,
+                        fast=shape(rows, dt=bool))
+        mesh, cache = execution.mesh, execution.cache
+        make = lambda name, fn, args, result: program(name, _shard(fn, mesh), (pipeline,) + args, result, cache)
+        self.programs = {}
+        if pipeline.warm.library is not None:
+            self.programs["front"] = make("front", lambda p, x, t, b: p.front(x, t, b), (x0, idx, idx),
+                                          fields_of(Candidates))
+            self.programs["assess"] = make("assess", lambda p, c: p.assess(c), (cand(m),), fields_of(Extremals))
+        self.programs["conclude"] = make("conclude", lambda p, x, e: p.conclude(x, e), (x0, ext),
+                                         fields_of(LandingSolution))
+        if pipeline.warm.library is not None:
+            self.programs["refine"] = make("refine", lambda p, c: p.refine(c), (cand(n_nodes),), fields_of(Candidates))
+        self.programs["full"] = make("full", lambda p, x: p.full(x), (shape(fallback, 12),), fields_of(Extremals))
+        self.full_budget = pipeline.warm.march.full_budget(pipeline.warm.attempts)
+
+    def start(self):
+        """Compile (or load) every program in the background, those every call needs first."""
+        compile_in_background(self.programs.values())
+
+    def warm(self, x0, turn, budget) -> Extremals:
+        from .._status import Status
+
+        c = self.programs["front"](self.pipeline, x0, turn, budget)
+        if self.pipeline.warm.refine_fraction > 0 and np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET):
+            c = self.programs["refine"](self.pipeline, c)
+        else:  # the same result as `refine` where no row needs it, without its program
+            c = _pad_candidates_np(c)
+        return self.programs["assess"](self.pipeline, c)
+
+    def full(self, x0) -> Extremals:
+        return self.programs["full"](self.pipeline, x0)
+
+    def conclude(self, x0, e) -> LandingSolution:
+        return self.programs["conclude"](self.pipeline, x0, e)
+
+
+def _resolve(problem, warm_start, execution, library):
+    problem = default_problem() if problem is None else problem
+    warm = default_warm_start() if warm_start is None else warm_start
+    if library is not _UNSET:
+        warm = eqx.tree_at(lambda w: w.library, warm, library, is_leaf=lambda x: x is None)
+    execution = for_concurrency(default_execution() if execution is None else execution)
+    return problem, warm, execution
+
+
+_UNSET = object()
+
+
+def _extremals_host(stages: Stages, problem: LandingProblem, execution: Execution, x0: np.ndarray) -> dict:
+    """The cascade's extremals of x0 (concrete, padded to a multiple of the program size)."""
+    warm = stages.pipeline.warm
+    tf_pred = np.asarray(problem.tf_predictor(jnp.asarray(np.nan_to_num(x0)))) if warm.check else None
+    return cascade(stages, x0, execution, warm.check, tf_pred, fast=warm.library is not None)
+
+
+def _conclude_all(stages: Stages, execution: Execution, x0, e: dict, traced: bool) -> LandingSolution:
+    size = execution.rows * execution.devices
+    starts = range(0, x0.shape[0], size)
+    ext = lambda s: Extremals(**{k: v[s : s + size] for k, v in e.items()})
+    if traced:
+        conclude = eqx.filter_jit(lambda p, x, e: p.conclude(x, e))
+        parts = [conclude(stages.pipeline, x0[s : s + size], ext(s)) for s in starts]
+    else:
+        parts = map_concurrently(lambda s: stages.conclude(x0[s : s + size], ext(s)), starts, execution.workers)
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+
+
+def solve(x0: ArrayLike, problem: LandingProblem | None = None, warm_start: WarmStart | None = None,
+          execution: Execution | None = None, *, library=_UNSET) -> LandingSolution:
     """Solve the optimal landing problem from x0 of shape (12,) or (B, 12).
 
-    jit-compiled: the first call for a batch size compiles (minutes on CPU), later calls reuse
-    it; batches of up to 256 rows are padded to a power of two (at least 4) first, so that
-    nearby sizes share one compiled program (`bucket_size`).
+    The fast path (warm starts from solved landings, `WarmStart`) first, with a check that
+    the kept extremal is the cheapest found; the paper's homotopies from the origin on the
+    rows it fails (`landing_jax.pipeline._cascade`). Any batch runs through compiled programs
+    of one size, compiled once per machine (kept in the user's cache folder, `_programs`),
+    and every program a call may need is compiled at the first call, in the background.
 
-    Differentiable: `jax.grad` / `jax.jvp` of any output with respect to x0, or to the arrays
-    of `model` (mass, inertia), use the implicit function theorem at the converged solutions
-    (not the Newton iterations); e.g. `jax.grad(lambda x: solve(x).cost.sum())(x0)` equals
-    lambda(0) up to the discretisation error. Failed rows have zero gradient.
+    Differentiable and transformable: `jax.grad`, `jax.jvp`, `jax.vmap` and `jax.jit` of any
+    output with respect to x0, or to the arrays of `problem.model` (mass, inertia), run the
+    same cascade and differentiate its extremals by the implicit function theorem (not the
+    Newton iterations); e.g. `jax.grad(lambda x: solve(x).cost.sum())(x0)` equals lambda(0)
+    up to the discretisation error. Failed rows have zero gradient.
 
     **Arguments:**
 
     - `x0`: the initial states, (12,) or (B, 12). Rows with bad values (NaN/inf, |theta| near
       pi/2) fail alone with a status; a wrong shape raises ValueError.
-    - `pipeline`: a ready `LandingPipeline` (default: the shipped one).
-    - `workers`: how many sub-batches run at once, each in a host thread (`solve_parts`), which
-      keeps every core of a CPU busy through the long tails of the solves. Default: on a CPU one
-      per usable core (divided by the local devices), elsewhere 1 (`default_workers`); no
-      sub-batch is made smaller than `MIN_PART_ROWS`; 1 runs one program. With several local
-      devices each sub-batch is split over them (as `solve_sharded`).
-    - `options`: fields of the default `LandingPipeline` to override (e.g. `n_steps`,
-      `n_nodes`, `tol`, `tf_predictor`, `model`).
+    - `problem`: the problem and its numerics (`LandingProblem`; default: the shipped one).
+    - `warm_start`: the fast path (`WarmStart`; default: the shipped library).
+    - `execution`: how the batch runs on this machine (`Execution`; default:
+      `default_execution()`, resolved once from the machine). It changes no answer.
+    - `library`: shorthand to replace `warm_start.library` (None: the full pipeline alone).
 
     **Returns:**
     A `LandingSolution` with a leading batch axis (B = 1 for a single state), rows in input
-    order, whatever `workers` is.
+    order.
     """
-    if workers is not None and workers < 1:
-        raise ValueError(f"workers must be at least 1, not {workers}")
     x0 = _validated_x0(x0)
+    problem, warm, execution = _resolve(problem, warm_start, execution, library)
+    pipeline = LandingPipeline(problem, warm, execution.linear_solver, execution.compaction)
+    stages = Stages(pipeline, execution, x0.dtype)
+    stages.start()
     batch = x0.shape[0]
-    pipeline = _resolve_pipeline(pipeline, options)
-    padded = pad_rows(x0, bucket_size(batch))
-    if isinstance(x0, jax.core.Tracer):
-        # Under a transformation the host-side cascade cannot look at the results. Without its
-        # library the full pipeline is the same program whatever library was given.
-        solution = run_full(dataclasses.replace(pipeline, library=None), padded)
-    else:
-        mesh = batch_mesh() if jax.local_device_count() > 1 else None
-        workers = default_workers() if workers is None else workers
-        solution = solve_parts(pipeline, padded, mesh, workers)
-    return jax.tree.map(lambda a: a[:batch], solution)
+    size = execution.rows * execution.devices
+    padded = -(-batch // size) * size
+    leaves = jax.tree.leaves(eqx.filter((x0, problem), is_dynamic))
+    traced = any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
+    if not traced:
+        x0_np = np.concatenate([np.asarray(x0), np.full((padded - batch, 12), np.nan, x0.dtype)])
+        e = _extremals_host(stages, problem, execution, x0_np)
+        return jax.tree.map(lambda a: a[:batch], _conclude_all(stages, execution, jnp.asarray(x0_np), e, False))
+    x0p = jnp.concatenate([x0, jnp.full((padded - batch, 12), jnp.nan, x0.dtype)])
+    e = _extremals_traced(stages, problem, execution, x0p)
+    return jax.tree.map(lambda a: a[:batch], _conclude_all(stages, execution, x0p, e, True))
+
+
+def _extremals_traced(stages: Stages, problem: LandingProblem, execution: Execution, x0p) -> dict:
+    """The cascade's extremals under a transformation: a host callback on the concrete x0 and
+    problem arrays (nothing here is differentiated: `conclude` differentiates the result)."""
+    dynamic, static = eqx.partition(problem, is_dynamic)
+    dynamic = jax.lax.stop_gradient(jax.tree.map(jnp.asarray, dynamic))
+    rows, m = x0p.shape[0], 2 * problem.n_nodes - 1
+    f, i = x0p.dtype, jnp.int32
+    shapes = dict(tau=((rows, m), f), y=((rows, m, 24), f), p=((rows, 1), f), status=((rows,), i),
+                  cost=((rows,), f), turn=((rows,), f), error=((rows,), f), iterations=((rows,), i),
+                  homotopy_steps=((rows,), i), candidate=((rows,), i), fast=((rows,), bool))
+    out_shapes = {k: jax.ShapeDtypeStruct(s, d) for k, (s, d) in shapes.items()}
+
+    def host(x0_concrete, dynamic_concrete):
+        this = eqx.combine(dynamic_concrete, static)
+        this_stages = Stages(eqx.tree_at(lambda p: p.problem, stages.pipeline, this), execution, x0_concrete.dtype)
+        e = _extremals_host(this_stages, this, execution, np.asarray(x0_concrete))
+        return {k: np.asarray(e[k], out_shapes[k].dtype) for k in shapes}
+
+    return jax.pure_callback(host, out_shapes, jax.lax.stop_gradient(x0p), dynamic, vmap_method="sequential")
+
+
+
+def solve_sharded(x0: ArrayLike, mesh=None, problem: LandingProblem | None = None,
+                  warm_start: WarmStart | None = None, execution: Execution | None = None, *,
+                  library=_UNSET) -> LandingSolution:
+    """`solve` with the rows of every program split over the devices of `mesh` (default: every
+    local device, `batch_mesh()`): the same cascade and the same answers, row for row."""
+    from ._execution import batch_mesh
+
+    execution = default_execution() if execution is None else execution
+    execution = dataclasses.replace(execution, mesh=batch_mesh() if mesh is None else mesh)
+    return solve(x0, problem, warm_start, execution, library=library)

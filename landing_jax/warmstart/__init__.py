@@ -2,7 +2,9 @@
 
 from ._library import (
     DEFAULT_WEIGHTS,
+    FAR_TURN,
     LandingLibrary,
+    TurnClass,
     canonical,
     default_library,
     default_library_path,
@@ -11,5 +13,5 @@ from ._library import (
     save_library,
 )
 
-__all__ = ["DEFAULT_WEIGHTS", "LandingLibrary", "canonical", "default_library",
+__all__ = ["DEFAULT_WEIGHTS", "FAR_TURN", "LandingLibrary", "TurnClass", "canonical", "default_library",
            "default_library_path", "library_from_solutions", "load_library", "save_library"]

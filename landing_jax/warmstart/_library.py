@@ -12,6 +12,7 @@ Stored in float32 on a coarse uniform mesh (a warm start needs no more; Newton r
 and resampled onto the solver's mesh by the cubic Hermite interpolant of the canonical system.
 """
 
+import enum
 import os
 import zipfile
 from pathlib import Path
@@ -37,6 +38,42 @@ DEFAULT_WEIGHTS = np.where(_RANGES > 0, 1.0 / np.where(_RANGES > 0, _RANGES, 1.0
 DEFAULT_WEIGHTS[8] = 0.0
 
 _KEYS = ("format_version", "x0", "tau", "y", "tf", "cost", "weights")
+
+#: A yaw turn psi(t_f) - psi(0) above this (rad), either way, is "far" (`TurnClass`).
+FAR_TURN = 2.0
+
+
+class TurnClass(enum.IntEnum):
+    """Classes of library landings by their yaw turn psi(t_f) - psi(0), for
+    `LandingLibrary.nearest`: extremals of one state that turn differently are different
+    branches, and a march from a landing tends to stay on that landing's branch.
+
+    `ANY`: every landing; `LEFT` (`RIGHT`): turns >= 0 (< 0); `LEFT_FAR` (`RIGHT_FAR`): turns
+    by more than `FAR_TURN` to the left (right); `SMALL`: turns by at most `FAR_TURN`.
+    """
+
+    ANY = 0
+    LEFT = 1
+    RIGHT = -1
+    LEFT_FAR = 2
+    RIGHT_FAR = -2
+    SMALL = 3
+
+    @staticmethod
+    def of(turn):
+        """The far-or-small class (`SMALL`, `LEFT_FAR`, `RIGHT_FAR`) of each yaw turn (NumPy)."""
+        turn = np.asarray(turn)
+        return np.where(np.abs(turn) <= FAR_TURN, TurnClass.SMALL,
+                        np.where(turn > 0, TurnClass.LEFT_FAR, TurnClass.RIGHT_FAR)).astype(np.int32)
+
+
+def _in_class(turn, turn_class):
+    """(B, L) whether each landing's yaw turn (L,) is in each row's class (B,)."""
+    t, c = turn[None], turn_class[:, None]
+    return jnp.select([c == TurnClass.LEFT, c == TurnClass.RIGHT, c == TurnClass.LEFT_FAR,
+                       c == TurnClass.RIGHT_FAR, c == TurnClass.SMALL],
+                      [t >= 0, t < 0, t > FAR_TURN, t < -FAR_TURN, jnp.abs(t) <= FAR_TURN],
+                      jnp.ones_like(t, bool))
 
 
 def canonical(model: Quadrotor, x: Float[Array, "*B 12"]) -> Float[Array, "*B 12"]:
@@ -90,9 +127,9 @@ class LandingLibrary(eqx.Module):
         (k even) the columns alternate between the nearest landings that turn one way in yaw
         (psi(t_f) >= psi(0)) and those that turn the other way, nearest first in each:
         extremals of nearly equal cost that turn opposite ways are common, and continuing from
-        a neighbour tends to stay on its side. `turn` (B,) restricts rows: where it is +1 (-1)
-        only landings with psi(t_f) >= psi(0) (< psi(0)) count, nearest first; rows where it
-        is 0 are as without it.
+        a neighbour tends to stay on its side. `turn` (B,) restricts each row to the landings of
+        its `TurnClass` (nearest first); rows where it is `ANY` (0) are as without it. A row
+        whose class holds fewer than k landings gets the nearest others after them.
         """
         w = self.weights.astype(x0.dtype)
         query = canonical(model, x0) * w
@@ -109,9 +146,11 @@ class LandingLibrary(eqx.Module):
             index = jnp.stack([one_way, other_way], axis=-1).reshape(x0.shape[0], k)
         if turn is None:
             return index
-        allowed = jnp.where(turn[:, None] > 0, left[None], ~left[None])
-        _, restricted = jax.lax.top_k(-jnp.where(allowed, d2, jnp.inf), k)
-        return jnp.where((turn == 0)[:, None], index, restricted)
+        allowed = _in_class(self.yaw_turn, turn)
+        # Landings outside the class rank after every one inside it (finite, unlike inf).
+        big = jnp.max(d2) + 1.0
+        _, restricted = jax.lax.top_k(-jnp.where(allowed, d2, d2 + big), k)
+        return jnp.where((turn == TurnClass.ANY)[:, None], index, restricted)
 
     def warm_starts(
         self, model: Quadrotor, pmp: PontryaginSystem, x0: Float[Array, "B 12"],

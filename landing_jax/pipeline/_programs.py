@@ -1,0 +1,323 @@
+"""Compiled programs, made once per machine: ahead-of-time compilation with a disk cache.
+
+Why: each of the pipeline's stages takes tens of seconds to compile on a CPU, and a notebook
+user, a learning loop or a fresh CLI process would otherwise pay it again and again. A
+`Program` is one stage for one fixed number of rows (the cascade feeds every batch through
+it in sub-batches of that size, so there is one compiled size per stage, whatever the
+batch). It is compiled ahead of time (`jax.jit(...).lower(...).compile()`), and its
+executable is serialized (`jax.experimental.serialize_executable`) into the user's cache
+folder, so that a later process loads it in a fraction of a second instead of compiling.
+No JAX setting is changed: the user's own programs see the configuration they made.
+
+The cache key says everything the executable depends on, without tracing the stage (tracing
+alone takes seconds): the jax and jaxlib versions, the backend, its devices and the host's
+CPU features (XLA compiles for them), a hash of landing_jax's source files and of its
+compiled kernel, the stage's name and the static part of its arguments (their treedef and
+every non-array value, with memory addresses removed), and the shapes and dtypes of its array
+arguments. Python floats in the arguments (tolerances, step-size constants) are arguments of
+the compiled program, so changing one does not recompile.
+
+A stale or corrupt entry (another jaxlib, a truncated file, an executable the backend
+rejects: jax#38445 reports versions that reject every CPU entry) is ignored, with one
+warning, and compiled again. `LANDING_JAX_CACHE_DIR` moves the cache (default
+`$XDG_CACHE_HOME/landing_jax`, else `~/.cache/landing_jax`); `LANDING_JAX_CACHE_DIR=""`
+turns it off.
+"""
+
+import atexit
+import functools
+import hashlib
+import os
+import pickle
+import queue
+import re
+import threading
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+
+_FORMAT = 1
+_PACKAGE = Path(__file__).resolve().parent.parent
+
+
+class CacheWarning(UserWarning):
+    """A compiled program could not be read from or written to the disk cache."""
+
+
+def cache_dir(environ=os.environ) -> Path | None:
+    """Return the folder of landing_jax's compiled programs, or None where turned off
+    (`LANDING_JAX_CACHE_DIR=""`)."""
+    path = environ.get("LANDING_JAX_CACHE_DIR")
+    if path is None:
+        path = Path(environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "landing_jax"
+    return Path(path) if str(path) else None
+
+
+def is_dynamic(leaf) -> bool:
+    """The leaves that are arguments of a compiled program: arrays (or their shapes, for a
+    program built before any array exists) and Python floats."""
+    return eqx.is_array(leaf) or isinstance(leaf, (float, jax.ShapeDtypeStruct, np.ndarray, np.generic))
+
+
+def _aval(leaf) -> jax.ShapeDtypeStruct:
+    if hasattr(leaf, "shape") and hasattr(leaf, "dtype"):  # arrays, tracers, ShapeDtypeStructs
+        return jax.ShapeDtypeStruct(tuple(leaf.shape), jax.dtypes.canonicalize_dtype(leaf.dtype))
+    return jax.ShapeDtypeStruct((), jax.dtypes.canonicalize_dtype(np.result_type(leaf)))
+
+
+@functools.cache
+def _source_hash() -> str:
+    """A hash of landing_jax's Python sources and compiled kernel: any edit changes the key."""
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE.rglob("*")):
+        if path.suffix in (".py", ".so", ".cc") and "__pycache__" not in path.parts:
+            digest.update(str(path.relative_to(_PACKAGE)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+@functools.cache
+def _cpu_features() -> str:
+    """The host CPU's model and feature flags (XLA's CPU code is compiled for them)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        import platform
+
+        return platform.processor() + platform.machine()
+    lines = [line for line in text.splitlines() if line.startswith(("model name", "flags", "Features"))]
+    return "\n".join(sorted(set(lines)))
+
+
+def _machine() -> str:
+    devices = jax.devices()
+    return "|".join([jax.__version__, jax.lib.__version__ if hasattr(jax, "lib") else "",
+                     jax.default_backend(), str(len(devices)), devices[0].device_kind,
+                     str(jax.config.jax_enable_x64), _cpu_features()])
+
+
+def _describe_static(static) -> str:
+    """A description of the non-array part of the arguments that is stable across processes."""
+    text = repr(jax.tree.structure(static, is_leaf=lambda x: x is None)) + repr(jax.tree.leaves(static))
+    return re.sub(r" at 0x[0-9a-fA-F]+", "", text)
+
+
+@functools.cache
+def _register_handlers() -> None:
+    """Register the custom-call handlers an executable may call before one is loaded: JAX
+    registers LAPACK's only when it first lowers a linear-algebra operation, and landing_jax
+    its kernels when first asked for them; an executable loaded before then crashes or fails."""
+    import jax.numpy as jnp
+
+    from ..bvp import _kernel
+
+    _kernel.available()
+    jax.jit(jnp.linalg.solve).lower(np.eye(2), np.ones(2))
+
+
+class Program:
+    """One stage, `fn(*args)`, compiled ahead of time for the shapes of `args`.
+
+    **Arguments:**
+    - `name`: the stage's name (part of the cache key and of messages).
+    - `fn`: a function of pytrees whose result is a pytree of arrays.
+    - `args`: example arguments (pytrees of arrays, floats and static values): the program is
+      compiled for their array shapes and dtypes and their static values.
+    - `result`: rebuilds the result from its flat tuple of arrays (default: the tuple), e.g. an
+      `eqx.Module` class whose fields are all arrays, in field order: the structure of a
+      result cannot be pickled with the executable (equinox treedefs do not unpickle), and
+      tracing the stage again for it would cost seconds.
+    - `cache`: the cache folder (default `cache_dir()`; None: no disk cache).
+
+    Calling it with arguments of the same structure runs the compiled executable; `compile()`
+    makes (or loads) it, once, and is safe to call from several threads at once.
+    """
+
+    def __init__(self, name: str, fn: Callable, args: tuple, result: Callable = tuple,
+                 cache: Path | None | str = "default"):
+        self.name = name
+        self._fn = fn
+        self._result = result
+        dynamic, static = eqx.partition(args, is_dynamic)
+        self._static = static
+        self._leaves, self._treedef = jax.tree.flatten(dynamic)
+        self._avals = [_aval(a) for a in self._leaves]
+        self._cache = cache_dir() if cache == "default" else (None if cache is None else Path(cache))
+        self._lock = threading.Lock()
+        self._compiled = None
+        self.source = None  # "compiled" or "cache" once compiled
+
+    @functools.cached_property
+    def key(self) -> str:
+        text = "\n".join([str(_FORMAT), _machine(), _source_hash(), self.name, _describe_static(self._static),
+                          repr(self._treedef), repr(self._avals)])
+        return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+    def _flat(self, *leaves):
+        dynamic = jax.tree.unflatten(self._treedef, leaves)
+        out = self._fn(*eqx.combine(dynamic, self._static))
+        return tuple(jax.tree.leaves(out))
+
+    def _inputs(self, args) -> list:
+        dynamic, _ = eqx.partition(args, is_dynamic)
+        leaves, treedef = jax.tree.flatten(dynamic)
+        if treedef != self._treedef:
+            raise ValueError(f"program {self.name}: arguments of another structure than it was compiled for")
+        return [np.asarray(a, aval.dtype) if not isinstance(a, jax.Array) else a
+                for a, aval in zip(leaves, self._avals)]
+
+    def _path(self) -> Path | None:
+        return None if self._cache is None else self._cache / "programs" / f"{self.name}-{self.key}.bin"
+
+    def load(self) -> bool:
+        """Load the executable from the disk cache, if it holds a valid entry; return whether
+        the program is ready. Call it from the thread that runs programs: deserializing an
+        executable while another thread runs one crashes jaxlib (0.10), and loading takes a
+        fraction of a second."""
+        with self._lock:
+            if self._compiled is None:
+                path = self._path()
+                compiled = self._load(path) if path is not None and path.exists() else None
+                if compiled is not None:
+                    self._compiled, self.source = compiled, "cache"
+            return self._compiled is not None
+
+    def compile(self) -> "Program":
+        """Make the executable: from the disk cache where a valid entry exists, else by
+        compiling (and then storing it). Returns self."""
+        if self.load():
+            return self
+        with self._lock:
+            if self._compiled is None:
+                compiled = jax.jit(self._flat).lower(*self._avals).compile()
+                path = self._path()
+                if path is not None:
+                    self._store(path, compiled)
+                self._compiled, self.source = compiled, "compiled"
+        return self
+
+    def _load(self, path: Path):
+        from jax.experimental import serialize_executable
+
+        _register_handlers()
+        try:
+            with open(path, "rb") as fh:
+                version, payload, in_tree, out_tree = pickle.load(fh)
+            if version != _FORMAT:
+                raise ValueError(f"format {version}")
+            return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+        except Exception as error:  # noqa: BLE001 - any bad entry is recompiled
+            _warn_once(f"landing_jax: ignoring the cached program {path.name} ({type(error).__name__}: "
+                       f"{error}); compiling it again")
+            return None
+
+    def _store(self, path: Path, compiled) -> None:
+        from jax.experimental import serialize_executable
+
+        try:
+            payload, in_tree, out_tree = serialize_executable.serialize(compiled)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+            with open(tmp, "wb") as fh:
+                pickle.dump((_FORMAT, payload, in_tree, out_tree), fh)
+            os.replace(tmp, path)  # atomic: a reader sees the old entry, or the whole new one
+        except Exception as error:  # noqa: BLE001 - a cache that cannot be written only costs time
+            _warn_once(f"landing_jax: could not store the compiled program {path.name} "
+                       f"({type(error).__name__}: {error})")
+
+    def __call__(self, *args):
+        self.compile()
+        return self._result(tuple(self._compiled(*self._inputs(args))))
+
+
+def fields_of(cls) -> Callable:
+    """The `result` of a `Program` whose stage returns a `cls`: an `eqx.Module` whose fields
+    are all arrays, rebuilt from its leaves in field order."""
+    return lambda leaves: cls(*leaves)
+
+
+_WARNED: set = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _WARNED:
+        _WARNED.add(message)
+        warnings.warn(message, CacheWarning, stacklevel=3)
+
+
+#: Every `Program` of this process, by key: a configuration whose static part and shapes are
+#: the same as an earlier one's reuses its executables, whatever its arrays and floats.
+_PROGRAMS: dict[str, Program] = {}
+_REGISTRY_LOCK = threading.Lock()
+
+
+def program(name: str, fn: Callable, args: tuple, result: Callable = tuple, cache: Path | None | str = "default"):
+    """Return this process's `Program` for (name, the static part and shapes of args): the
+    one made earlier with the same key, or a new one (not compiled yet)."""
+    new = Program(name, fn, args, result, cache)
+    with _REGISTRY_LOCK:
+        return _PROGRAMS.setdefault(new.key, new)
+
+
+_QUEUE: "queue.Queue[Program]" = queue.Queue()
+_STARTED: set = set()
+_WORKERS: list = []
+#: Threads that compile in the background: a CPU compiles one program on about one core.
+COMPILE_THREADS = 2
+
+
+_BUSY = [0]
+_QUEUE_IDLE = threading.Event()
+_QUEUE_IDLE.set()
+
+
+def _compile_forever():
+    while True:
+        prog = _QUEUE.get()
+        with _REGISTRY_LOCK:
+            _BUSY[0] += 1
+            _QUEUE_IDLE.clear()
+        try:
+            if prog._compiled is None:
+                prog.compile()
+        except Exception:  # noqa: BLE001 - the caller that needs it compiles it again and sees the error
+            pass
+        finally:
+            with _REGISTRY_LOCK:
+                _BUSY[0] -= 1
+                if _BUSY[0] == 0:
+                    _QUEUE_IDLE.set()
+
+
+def _finish_compiles() -> None:
+    """At exit: drop the programs not started and wait for those compiling (a compile cut off
+    by the interpreter's exit aborts the process; a finished one is kept in the disk cache)."""
+    while True:
+        try:
+            _QUEUE.get_nowait()
+        except queue.Empty:
+            break
+    _QUEUE_IDLE.wait()
+
+
+def compile_in_background(programs) -> None:
+    """Make every one of `programs` ready: those the disk cache holds are loaded here, the
+    others compiled, in order, in daemon threads. A later call that needs one waits only for
+    what is left of its compilation (`Program.compile` holds a lock), and one that needs none
+    does not wait at all."""
+    programs = [prog for prog in programs if not prog.load()]
+    with _REGISTRY_LOCK:
+        for prog in programs:
+            if prog.key not in _STARTED and prog._compiled is None:
+                _STARTED.add(prog.key)
+                _QUEUE.put(prog)
+        if not _WORKERS:
+            atexit.register(_finish_compiles)
+        while len(_WORKERS) < COMPILE_THREADS:
+            thread = threading.Thread(target=_compile_forever, name="landing_jax-compile", daemon=True)
+            thread.start()
+            _WORKERS.append(thread)
