@@ -138,13 +138,19 @@ def _extremals_host(stages: Stages, problem: LandingProblem, execution: Executio
     return cascade(stages, x0, execution, warm.check, tf_pred, fast=warm.library is not None)
 
 
+@eqx.filter_jit
+def _conclude_traced(pipeline: LandingPipeline, x0, e: Extremals) -> LandingSolution:
+    # One jit-compiled function for every call under a transformation (the forward, and JAX's
+    # derivative programs of it, compiled once per configuration and size).
+    return pipeline.conclude(x0, e)
+
+
 def _conclude_all(stages: Stages, execution: Execution, x0, e: dict, traced: bool) -> LandingSolution:
     size = execution.rows * execution.devices
     starts = range(0, x0.shape[0], size)
     ext = lambda s: Extremals(**{k: v[s : s + size] for k, v in e.items()})
     if traced:
-        conclude = eqx.filter_jit(lambda p, x, e: p.conclude(x, e))
-        parts = [conclude(stages.pipeline, x0[s : s + size], ext(s)) for s in starts]
+        parts = [_conclude_traced(stages.pipeline, x0[s : s + size], ext(s)) for s in starts]
     else:
         parts = map_concurrently(lambda s: stages.conclude(x0[s : s + size], ext(s)), starts, execution.workers)
     return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
