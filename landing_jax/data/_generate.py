@@ -2,16 +2,18 @@
 
 Generation is done in chunks and is resumable: a killed or crashed run is restarted by calling
 `generate_dataset` again with the same arguments; finished chunks are kept, only missing or
-corrupt ones are solved again, and the result is identical to an uninterrupted run. One writer
-per directory at a time.
+corrupt ones are solved again, and the result is identical to an uninterrupted run. One run
+per directory at a time (`landing_jax.data._lock`); the chunks of that run may be written by
+other processes (`landing_jax.cluster`), the manifest only by the run itself.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import operator
 import os
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +42,7 @@ from ._format import (
     _read_manifest,
     chunk_path,
 )
+from ._lock import _writer_lock
 
 SolveFn = Callable[..., Any]
 
@@ -168,6 +171,143 @@ def _make_chunk(
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class _ChunkJob:
+    """Everything a process needs to make chunk `index` of the dataset in `out_dir` (picklable:
+    `landing_jax.cluster` sends these to its workers)."""
+
+    out_dir: str
+    index: int
+    x0: np.ndarray
+    seed: int
+    n_paths: int
+    chunk_size: int
+
+
+@dataclasses.dataclass(frozen=True)
+class _ChunkDone:
+    """What the writer of a chunk reports back: its paths, successes, file size and the
+    `DatasetWarning` messages it raised (a worker's warnings are re-raised by the driver)."""
+
+    index: int
+    n_paths: int
+    n_success: int
+    n_bytes: int
+    warnings: tuple[str, ...] = ()
+
+
+def _run_job(job: _ChunkJob, solve_fn: SolveFn, solve_kwargs: Mapping[str, Any]) -> _ChunkDone:
+    """Solve and write one chunk (atomically); return its `_ChunkDone`."""
+    out_dir = Path(job.out_dir)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DatasetWarning)
+        arrays = _make_chunk(out_dir, job.index, job.x0, job.seed, job.n_paths, job.chunk_size,
+                             solve_fn, solve_kwargs)
+    messages = []
+    for w in caught:
+        if issubclass(w.category, DatasetWarning):
+            messages.append(str(w.message))
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return _ChunkDone(job.index, len(job.x0), int(arrays["success"].sum()),
+                      chunk_path(out_dir, job.index).stat().st_size, tuple(messages))
+
+
+def _remove_temp_files(out_dir: Path) -> None:
+    """Remove the temp files of killed writers (never valid: a finished write renames its own)."""
+    for stale in out_dir.iterdir():
+        if _TEMP_RE.match(stale.name):
+            stale.unlink(missing_ok=True)
+
+
+def _generate(
+    out_dir: Path,
+    n_paths: int,
+    seed: int,
+    chunk_size: int,
+    solve_name: str,
+    solve_kwargs: dict[str, Any],
+    progress: bool,
+    make_chunks: Callable[[list[_ChunkJob]], Iterable[_ChunkDone]],
+) -> Path:
+    """The generation run shared by `generate_dataset` and `landing_jax.cluster`: under the
+    writer lock, check or write the manifest, find the chunks still to make, and hand them to
+    `make_chunks`, which writes them (in this process or in others) and yields each chunk's
+    `_ChunkDone` as it finishes, in any order. Only this process writes the manifest."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with _writer_lock(out_dir):
+        n_chunks = _n_chunks(n_paths, chunk_size)
+        manifest = {
+            "format_version": FORMAT_VERSION,
+            "n_paths": n_paths,
+            "seed": seed,
+            "chunk_size": chunk_size,
+            "n_chunks": n_chunks,
+            "sampler": "landing_jax.models.quadrotor.sample_initial_states"
+            "(jax.random.key(seed), n_paths)",
+            "solve_fn": solve_name,
+            "options": _jsonable(solve_kwargs),
+        }
+        existing = _read_manifest(out_dir)
+        if existing is not None:
+            for key in ("n_paths", "seed", "chunk_size", "options"):
+                if existing.get(key) != manifest[key]:
+                    raise ValueError(
+                        f"{out_dir} holds a dataset made with {key} = {existing.get(key)!r}, not "
+                        f"{manifest[key]!r}; resume with the same arguments or use another out_dir"
+                    )
+        else:
+            _atomic_write_json(out_dir / MANIFEST_NAME, manifest)
+
+        _remove_temp_files(out_dir)
+
+        x0_all = sample_dataset_x0(n_paths, seed)
+        todo = []
+        n_done_paths = n_success = 0
+        for index in range(n_chunks):
+            start, stop = _chunk_bounds(index, n_paths, chunk_size)
+            path = chunk_path(out_dir, index)
+            if not path.exists():
+                todo.append(index)
+                continue
+            try:
+                arrays = _read_chunk(path)
+                _check_chunk(arrays, path, index, seed, n_paths, chunk_size, x0_all[start:stop])
+            except _ChunkError as err:
+                warnings.warn(f"{err}; making this chunk again", DatasetWarning, stacklevel=3)
+                todo.append(index)
+                continue
+            n_done_paths += stop - start
+            n_success += int(arrays["success"].sum())
+
+        jobs = []
+        for index in todo:
+            start, stop = _chunk_bounds(index, n_paths, chunk_size)
+            jobs.append(_ChunkJob(str(out_dir), index, x0_all[start:stop], seed, n_paths, chunk_size))
+
+        from tqdm.auto import tqdm
+
+        with tqdm(
+            total=n_paths,
+            initial=n_done_paths,
+            unit="path",
+            desc=f"dataset {out_dir.name}",
+            disable=not progress,
+        ) as bar:
+            if n_done_paths:
+                bar.set_postfix(success=f"{n_success}/{n_done_paths}")
+            for done in make_chunks(jobs):
+                for message in done.warnings:
+                    warnings.warn(message, DatasetWarning, stacklevel=3)
+                n_done_paths += done.n_paths
+                n_success += done.n_success
+                bar.update(done.n_paths)
+                bar.set_postfix(success=f"{n_success}/{n_done_paths}")
+        # Writers killed during this run (other processes) may have left temp files.
+        _remove_temp_files(out_dir)
+    return out_dir
+
+
 def generate_dataset(
     out_dir: str | os.PathLike,
     n_paths: int,
@@ -187,7 +327,9 @@ def generate_dataset(
     and written atomically to `chunk_{c:05d}.npz`. Run it again after an interruption to
     finish: valid chunks are kept, corrupt or mismatched ones are re-made with a
     `DatasetWarning`. Raises ValueError when `out_dir` holds a dataset made with another
-    n_paths, seed, chunk_size or solve_kwargs. See `landing_jax.data._format` for the format.
+    n_paths, seed, chunk_size or solve_kwargs, and `DatasetLockedError` (changing nothing)
+    while another run generates into `out_dir`. See `landing_jax.data._format` for the format;
+    `landing_jax.cluster.generate_dataset` makes the same dataset on a cluster.
     """
     n_paths = _check_int("n_paths", n_paths, 1)
     seed = _check_int("seed", seed, 0)
@@ -196,74 +338,9 @@ def generate_dataset(
     if solve_fn is None:
         solve_fn = solve
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    n_chunks = _n_chunks(n_paths, chunk_size)
-    manifest = {
-        "format_version": FORMAT_VERSION,
-        "n_paths": n_paths,
-        "seed": seed,
-        "chunk_size": chunk_size,
-        "n_chunks": n_chunks,
-        "sampler": "landing_jax.models.quadrotor.sample_initial_states"
-        "(jax.random.key(seed), n_paths)",
-        "solve_fn": _callable_name(solve_fn),
-        "options": _jsonable(solve_kwargs),
-    }
-    existing = _read_manifest(out_dir)
-    if existing is not None:
-        for key in ("n_paths", "seed", "chunk_size", "options"):
-            if existing.get(key) != manifest[key]:
-                raise ValueError(
-                    f"{out_dir} holds a dataset made with {key} = {existing.get(key)!r}, not "
-                    f"{manifest[key]!r}; resume with the same arguments or use another out_dir"
-                )
-    else:
-        _atomic_write_json(out_dir / MANIFEST_NAME, manifest)
+    def make_chunks(jobs):
+        for job in jobs:
+            yield _run_job(job, solve_fn, solve_kwargs)
 
-    # Temp files left by a killed writer are never valid: remove them.
-    for stale in out_dir.iterdir():
-        if _TEMP_RE.match(stale.name):
-            stale.unlink(missing_ok=True)
-
-    x0_all = sample_dataset_x0(n_paths, seed)
-    todo = []
-    n_done_paths = n_success = 0
-    for index in range(n_chunks):
-        start, stop = _chunk_bounds(index, n_paths, chunk_size)
-        path = chunk_path(out_dir, index)
-        if not path.exists():
-            todo.append(index)
-            continue
-        try:
-            arrays = _read_chunk(path)
-            _check_chunk(arrays, path, index, seed, n_paths, chunk_size, x0_all[start:stop])
-        except _ChunkError as err:
-            warnings.warn(f"{err}; making this chunk again", DatasetWarning, stacklevel=2)
-            todo.append(index)
-            continue
-        n_done_paths += stop - start
-        n_success += int(arrays["success"].sum())
-
-    from tqdm.auto import tqdm
-
-    with tqdm(
-        total=n_paths,
-        initial=n_done_paths,
-        unit="path",
-        desc=f"dataset {out_dir.name}",
-        disable=not progress,
-    ) as bar:
-        if n_done_paths:
-            bar.set_postfix(success=f"{n_success}/{n_done_paths}")
-        for index in todo:
-            start, stop = _chunk_bounds(index, n_paths, chunk_size)
-            x0 = x0_all[start:stop]
-            arrays = _make_chunk(
-                out_dir, index, x0, seed, n_paths, chunk_size, solve_fn, solve_kwargs
-            )
-            n_done_paths += stop - start
-            n_success += int(arrays["success"].sum())
-            bar.update(stop - start)
-            bar.set_postfix(success=f"{n_success}/{n_done_paths}")
-    return out_dir
+    return _generate(Path(out_dir), n_paths, seed, chunk_size, _callable_name(solve_fn), solve_kwargs,
+                     progress, make_chunks)
