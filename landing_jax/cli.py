@@ -1,6 +1,7 @@
 """Command line: `python -m landing_jax {solve,dataset,library,train-tf} ...` (`--help` on each)."""
 
 import argparse
+import functools
 import os
 import sys
 from pathlib import Path
@@ -79,12 +80,17 @@ def _cmd_solve(args) -> int:
 
     chunking = {"batch_size": args.batch_size, "progress": not args.no_progress}
     refined = 0
-    if args.no_verify:
-        solution = solve_chunked(x0, **chunking, **options)
+    # Every success is verified independently; those that fail are re-solved on a twice finer
+    # mesh, and saved as VERIFICATION_FAILED failures if they fail again.
+    run_solve = solve_chunked if args.no_verify else solve_verified
+    if args.cluster:
+        result = _on_cluster(args, x0=x0, solve_fn=functools.partial(run_solve, batch_size=args.batch_size),
+                             options=options)
     else:
-        # Every success is verified independently; those that fail are re-solved on a twice
-        # finer mesh, and saved as VERIFICATION_FAILED failures if they fail again.
-        result = solve_verified(x0, **chunking, **options)
+        result = run_solve(x0, **chunking, **options)
+    if args.no_verify:
+        solution = result
+    else:
         solution = result.solution
         refined = int(result.refined.sum())
     out = {key: np.asarray(getattr(solution, key)) for key in SOLUTION_KEYS
@@ -118,13 +124,38 @@ def _cmd_dataset(args) -> int:
     from .data import export_pairs, generate_dataset
 
     options = _solver_options(args)
-    out = generate_dataset(args.out, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
-                           progress=not args.no_progress, solve_kwargs=options)
+    if args.cluster:
+        out = _on_cluster(args, options=options)
+    else:
+        out = generate_dataset(args.out, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
+                               progress=not args.no_progress, solve_kwargs=options)
     pairs = export_pairs(out)
     with np.load(pairs) as p:
         print(f"dataset in {out}: {int(p['n_success'])}/{args.n_paths} paths, "
               f"{p['x'].shape[0]} pairs in {pairs}")
     return 0
+
+
+def _on_cluster(args, *, options, x0=None, solve_fn=None):
+    """`--cluster SPEC` ("local:N" starts N worker processes here; otherwise the address of a
+    running Dask scheduler to join): `dataset` generates its chunks, `solve` its batches of
+    --batch-size rows with `solve_fn`, as tasks on the workers (`landing_jax.cluster`), which
+    share the CLI's compilation cache. Returns what the non-cluster call returns."""
+    from . import cluster
+
+    try:
+        connected = cluster.connect(args.cluster)
+    except ImportError as e:
+        raise UsageError(str(e)) from None
+    except (ValueError, OSError) as e:
+        raise UsageError(f"--cluster {args.cluster}: {e}") from None
+    with connected:
+        if x0 is None:
+            return cluster.generate_dataset(args.out, args.n_paths, cluster=connected, seed=args.seed,
+                                            chunk_size=args.chunk_size, progress=not args.no_progress,
+                                            solve_kwargs=options)
+        return cluster.solve_many(x0, cluster=connected, chunk_size=args.batch_size, solve_fn=solve_fn,
+                                  progress=not args.no_progress, **options)
 
 
 def _cmd_library(args) -> int:
@@ -197,12 +228,15 @@ def _parser() -> argparse.ArgumentParser:
                        help="initial yaw angles (radians, comma-separated, or 'none') of the extra "
                             "candidates solved in turned Earth axes (default: pi/2,-pi/2)")
 
+    cluster_help = ("run on a cluster: 'local:N' starts N worker processes here, anything else is the "
+                    "address of a running Dask scheduler to join (pip install -e '.[cluster]'; docs/cluster.md)")
     p = sub.add_parser("solve", help="solve landings from given or random initial states")
     p.add_argument("--x0", help=".npy file holding (B, 12) or (12,) initial states")
     p.add_argument("--random", type=int, help="solve N random states of the initial set")
     p.add_argument("--seed", type=int, default=0, help="seed for --random (default 0)")
     p.add_argument("--out", default="results/solution.npz", help="output .npz")
     p.add_argument("--batch-size", type=int, default=64, help="paths per compiled batch")
+    p.add_argument("--cluster", help=cluster_help + ": one task per --batch-size rows")
     p.add_argument("--no-verify", action="store_true",
                    help="skip the independent diffrax verification of each success (and the "
                         "re-solve, on a twice finer mesh, of successes that fail it)")
@@ -214,6 +248,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--n-paths", type=int, default=300, help="random initial states (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk-size", type=int, default=32)
+    p.add_argument("--cluster", help=cluster_help + ": one task per chunk")
     solver_options(p)
     p.set_defaults(run=_cmd_dataset)
 

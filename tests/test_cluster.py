@@ -280,3 +280,12 @@ def test_the_cluster_spec_is_checked():
         warnings.simplefilter("ignore")
         with pytest.raises(OSError, match="cannot join the cluster at tcp://127.0.0.1:9"):
             lc.connect("127.0.0.1:9", timeout=2)
+
+
+def test_the_command_line_refuses_an_unusable_cluster_spec_with_one_line(tmp_path, capsys):
+    from landing_jax.cli import main
+
+    assert main(["dataset", "--out", str(tmp_path / "ds"), "--n-paths", "2", "--cluster", "local:x",
+                 "--no-progress"]) == 2
+    assert "error: --cluster local:x: 'local:N' takes a number of workers, not 'x'" in capsys.readouterr().err
+    assert not (tmp_path / "ds").exists()
