@@ -17,6 +17,7 @@ import uuid
 import warnings
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -256,19 +257,20 @@ def test_a_solver_error_on_a_worker_is_raised_in_the_driver(two_workers, tmp_pat
         lc.solve_many(np.zeros((8, 12)), cluster=two_workers, chunk_size=4, solve_fn=FakeSolve(raise_on_call=1))
 
 
-def test_solve_many_with_the_real_solver_equals_landing_jax_solve(two_workers):
-    # The pipeline of tests/test_pipeline.py on its batch size (4), so the workers load the
-    # program it compiles from the session's compilation cache, which they share.
+def test_solve_many_with_the_real_solver_is_bit_identical_to_landing_jax_solve(two_workers):
+    # The pipeline of tests/test_pipeline.py on its batch size (4): solved here first, so the
+    # worker loads the program from the session's compilation cache, which the workers share
+    # (and which tests/test_pipeline.py may have filled already). Four rows are one program
+    # both here and on a worker with one core, so the answers are the same bits.
     from test_pipeline import OPTIONS
 
     x0 = sample_dataset_x0(3, seed=21)
+    local = jax.tree.map(np.asarray, landing_jax.solve(x0, **OPTIONS))
     many = lc.solve_many(x0, cluster=two_workers, **OPTIONS)
-    local = landing_jax.solve(x0, **OPTIONS)
-    assert many.success.all()
-    np.testing.assert_array_equal(many.status, np.asarray(local.status))
-    for key in ("tf", "cost", "x", "lam"):
-        np.testing.assert_allclose(getattr(many, key), np.asarray(getattr(local, key)), rtol=1e-12, atol=1e-12,
-                                   err_msg=key)
+    assert type(many) is type(local) and many.success.all()
+    for key, value in vars(local).items():
+        if value is not None:
+            np.testing.assert_array_equal(getattr(many, key), value, err_msg=key)
 
 
 def test_the_cluster_spec_is_checked():
