@@ -13,8 +13,9 @@ A worker that dies mid-chunk leaves at most a temp file; its task runs again on 
 and writes the chunk whole. Chunk files have fixed names, so a chunk is never duplicated, and
 a run interrupted anyhow is resumed by running it again. Each chunk is
 `solve_fn(x0_chunk, **solve_kwargs)` for the same rows as in a single-process run, so with a
-solve function that gives the same answer for the same rows in every process, the dataset is
-byte-identical to one made by `landing_jax.data.generate_dataset` with the same arguments.
+solve function that gives the same answer for the same rows in every process (the default
+does, `_default`), the dataset is byte-identical to one made by
+`landing_jax.data.generate_dataset` in this process with the same arguments.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from typing import Any
 from ..data._format import _check_chunk, _ChunkError, _read_chunk, chunk_path
 from ..data._generate import SolveFn, _callable_name, _check_int, _ChunkDone, _ChunkJob, _generate, _run_job
 from ..pipeline import solve
+from ._default import default_solve
 from ._engine import Cluster
 from ._tasks import run_unordered
 from ._using import using
@@ -72,8 +74,10 @@ def generate_dataset(
       `landing_jax.data.generate_dataset`. `out_dir` must be at the same path on every worker.
     - `cluster`: a `Cluster`, or a spec for `connect` ("local:N", or a scheduler address),
       connected to for this call only.
-    - `solve_fn`: the function each worker solves its chunk with (default `landing_jax.solve`);
-      it is pickled to the workers, so it must be importable there or picklable by value.
+    - `solve_fn`: the function each worker solves its chunk with (default `landing_jax.solve`
+      with `workers` fixed to this process's default, so that every chunk is split into
+      sub-batches as a single-process run here splits it: `_default`); it is pickled to the
+      workers, so it must be importable there or picklable by value.
 
     **Returns:**
     `out_dir`, holding the complete dataset.
@@ -82,7 +86,9 @@ def generate_dataset(
     seed = _check_int("seed", seed, 0)
     chunk_size = _check_int("chunk_size", chunk_size, 1)
     solve_kwargs = dict(solve_kwargs or {})
-    solve_fn = solve if solve_fn is None else solve_fn
+    # The manifest names the function the user asked for (as a single-process run does).
+    solve_name = _callable_name(solve if solve_fn is None else solve_fn)
+    solve_fn = default_solve() if solve_fn is None else solve_fn
 
     with using(cluster) as running:
 
@@ -97,6 +103,6 @@ def generate_dataset(
                 yield done
 
         # The workers get the absolute path (their working directory may be another).
-        _generate(Path(out_dir).absolute(), n_paths, seed, chunk_size, _callable_name(solve_fn), solve_kwargs,
+        _generate(Path(out_dir).absolute(), n_paths, seed, chunk_size, solve_name, solve_kwargs,
                   progress, make_chunks)
     return Path(out_dir)

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from jaxtyping import ArrayLike
 
-from ..pipeline import solve
+from ._default import default_solve
 from ._engine import Cluster
 from ._tasks import run_unordered
 from ._using import using
@@ -47,11 +47,14 @@ def solve_many(
 ):
     """Solve x0 of shape (12,) or (B, 12) on the workers of `cluster`, `chunk_size` rows a task.
 
-    Each chunk is `solve_fn(x0_chunk, **options)` on some worker (default `landing_jax.solve`);
-    a chunk whose worker dies runs again on another. Every chunk has `chunk_size` rows (the
-    last is padded with NaN rows, which fail alone as bad input and are dropped), so each worker
-    compiles one program. Rows are independent problems: the answers agree with
-    `landing_jax.solve` on the whole batch up to the rounding of the batch size it runs at.
+    Each chunk is `solve_fn(x0_chunk, **options)` on some worker (default `landing_jax.solve`,
+    splitting each chunk into sub-batches as this process would, whichever worker runs it:
+    `landing_jax.cluster._default`); a chunk whose worker dies runs again on another. Every
+    chunk has `chunk_size` rows (the last is padded with NaN rows, which fail alone as bad input
+    and are dropped), so each worker compiles one program. The answers are those of
+    `landing_jax.solve` on each chunk: the same bits for the same chunk in any process, but
+    not always those of one call on the whole batch (the answers depend on the batch a row is
+    solved in, beyond rounding for a few rows: docs/cluster.md).
 
     **Arguments:**
 
@@ -60,8 +63,8 @@ def solve_many(
     - `cluster`: a `Cluster`, or a spec for `connect` ("local:N", or a scheduler address),
       connected to for this call only.
     - `chunk_size`: rows per task (default 64).
-    - `solve_fn`: the function each chunk is solved with (default `landing_jax.solve`); it must
-      return a pytree whose leaves all have the batch as their leading axis.
+    - `solve_fn`: the function each chunk is solved with (default: `landing_jax.solve`, as
+      above); it must return a pytree whose leaves all have the batch as their leading axis.
     - `progress`: a progress bar over the chunks.
     - `options`: passed on to `solve_fn` (e.g. `n_nodes`, `n_times`, `tf_predictor`).
 
@@ -77,7 +80,7 @@ def solve_many(
         raise ValueError(f"chunk_size must be at least 1, not {chunk_size}")
     x0 = _checked_x0(x0)
     batch = x0.shape[0]
-    solve_fn = solve if solve_fn is None else solve_fn
+    solve_fn = default_solve() if solve_fn is None else solve_fn
     if batch <= chunk_size:
         chunks = [x0]
     else:
