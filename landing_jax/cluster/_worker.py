@@ -84,6 +84,10 @@ def prepare(setup: WorkerSetup) -> None:
         try:
             Path(setup.cache_dir).mkdir(parents=True, exist_ok=True)
             jax.config.update("jax_compilation_cache_dir", setup.cache_dir)
+            # Every program, not only those compiling for over a second (JAX's default): the
+            # solve compiles some 350 small programs, which otherwise every new worker
+            # compiles again (docs/cluster.md, "Where the time of a dataset goes").
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         except OSError as e:  # an unusable cache only costs compile time
             warnings.warn(f"no compilation cache in this worker ({e})", RuntimeWarning, stacklevel=2)
     _applied = setup
