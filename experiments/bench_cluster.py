@@ -5,17 +5,17 @@
     nice -n 10 python experiments/bench_cluster.py identity --n-paths 64
     nice -n 10 python experiments/bench_cluster.py engines --engine dask   # or ray, where installed
 
-`paths` (the default): the same dataset (`--n-paths` paths, seed `--seed`, chunks of
-`--chunk-size`, the shipped `landing_jax.solve`) made, each in a fresh directory, by
+`paths` (the default): the same dataset (`--n-paths` paths, seed `--seed`, chunks of `--chunk-
+size`, the shipped `landing_jax.solve`) made, each in a fresh directory, by
 `landing_jax.data.generate_dataset` in this process (`one_process`), then by
 `landing_jax.cluster.generate_dataset` on local clusters (`--modes`): `cluster_1`, `cluster_2`
-(the workers pinned to their own cores) and `cluster_2_unpinned`. Per cluster it reports the
-start-up time (`connect` until every worker is up), each worker's first and second warm-up
-chunk (a chunk of other states, seed + 1, on that worker alone: the first one imports
-landing_jax and loads or compiles the programs, `compile_s` is first minus second), then paths
-per second of the dataset run, its ratio to `one_process`, and how far the cluster's dataset is
-from the one-process dataset (success and status equal, largest cost and t_f differences, and
-whether every array is byte-identical).
+(the workers pinned to their own cores) and `cluster_2_unpinned`; `--rounds` times, alternated.
+Per cluster it reports the start-up time (`connect` until every worker is up), each worker's
+first and second warm-up chunk (a chunk of other states, seed + 1, on that worker alone: the
+first one imports landing_jax and loads or compiles the programs, `compile_s` is first minus
+second), then paths per second of the dataset run, its ratio to `one_process`, and how far the
+cluster's dataset is from the one-process dataset (success and status equal, largest cost and
+t_f differences, and whether every array is byte-identical).
 
 `overhead`: the engine's cost per chunk. A stand-in solve that costs nothing and returns a
 chunk of the real size (`--chunk-size` paths, 100 sample times); `--n-chunks` chunks made in
@@ -86,57 +86,70 @@ def _compare(a, b) -> dict:
     }
 
 
+def _one_round(args, work: Path, warm_x0) -> dict:
+    """One process, then each cluster mode, on the same dataset; returns {mode: measurements}."""
+    from landing_jax import cluster as lc
+    from landing_jax.data import generate_dataset, load_dataset
+
+    modes = {}
+    # one process: a warm-up chunk (loads or compiles), then the dataset
+    first, *_ = _timed_chunk(warm_x0, {})
+    second, *_ = _timed_chunk(warm_x0, {})
+    cpu, t = cpu_seconds(), time.perf_counter()
+    generate_dataset(work / "one_process", args.n_paths, seed=args.seed, chunk_size=args.chunk_size, progress=False)
+    wall = time.perf_counter() - t
+    reference = load_dataset(work / "one_process")
+    modes["one_process"] = {
+        "first_chunk_s": first, "second_chunk_s": second, "compile_s": first - second, "wall_s": wall,
+        "paths_per_s": args.n_paths / wall, "cpu_per_wall": (cpu_seconds() - cpu) / wall,
+        "solved": int(reference["success"].sum()), "load": load()}
+    print(json.dumps({"one_process": modes["one_process"]}), flush=True)
+    for mode in args.modes.split(","):
+        n_workers = int(mode.split("_")[1])
+        t = time.perf_counter()
+        with lc.connect(f"local:{n_workers}", pin=not mode.endswith("unpinned"), cache_dir=args.cache_dir) as cluster:
+            startup = time.perf_counter() - t
+            warm = {}
+            for address in cluster.client.scheduler_info(n_workers=-1)["workers"]:
+                runs = [cluster.client.submit(lc._worker.call, cluster.setup, _timed_chunk, warm_x0, {},
+                                              workers=[address], pure=False).result() for _ in range(2)]
+                warm[address] = {"first_chunk_s": runs[0][0], "second_chunk_s": runs[1][0],
+                                 "compile_s": runs[0][0] - runs[1][0], "cores": runs[0][2]}
+            t = time.perf_counter()
+            lc.generate_dataset(work / mode, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
+                                cluster=cluster, progress=False)
+            wall = time.perf_counter() - t
+        data = load_dataset(work / mode)
+        modes[mode] = {"startup_s": startup, "workers": list(warm.values()), "wall_s": wall,
+                       "paths_per_s": args.n_paths / wall,
+                       "ratio_to_one_process": args.n_paths / wall / modes["one_process"]["paths_per_s"],
+                       "solved": int(data["success"].sum()), "load": load(), **_compare(data, reference)}
+        print(json.dumps({mode: modes[mode]}), flush=True)
+        shutil.rmtree(work / mode)
+    shutil.rmtree(work / "one_process")
+    return modes
+
+
 def paths(args) -> dict:
+    """`--rounds` rounds of one process, then each cluster mode (alternated, so that a change of
+    the machine's load shows in every mode); per mode the best round's paths per second too."""
     import jax
     import numpy as np
 
-    from landing_jax import cluster as lc
-    from landing_jax.data import generate_dataset, load_dataset, sample_dataset_x0
+    from landing_jax.data import sample_dataset_x0
 
     work = Path(tempfile.mkdtemp(prefix="bench_cluster_"))
     out = {"n_paths": args.n_paths, "chunk_size": args.chunk_size, "seed": args.seed, "cache_dir": args.cache_dir,
-           "load_before": load(), "modes": {}}
+           "load_before": load(), "rounds": []}
     warm_x0 = sample_dataset_x0(args.chunk_size, args.seed + 1)
     try:
-        # one process: a warm-up chunk (loads or compiles), then the dataset
-        t = time.perf_counter()
-        first, *_ = _timed_chunk(warm_x0, {})
-        second, *_ = _timed_chunk(warm_x0, {})
-        cpu, t = cpu_seconds(), time.perf_counter()
-        generate_dataset(work / "one_process", args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
-                         progress=False)
-        wall = time.perf_counter() - t
-        reference = load_dataset(work / "one_process")
-        out["modes"]["one_process"] = {
-            "first_chunk_s": first, "second_chunk_s": second, "compile_s": first - second, "wall_s": wall,
-            "paths_per_s": args.n_paths / wall, "cpu_per_wall": (cpu_seconds() - cpu) / wall,
-            "solved": int(reference["success"].sum())}
-        print(json.dumps({"one_process": out["modes"]["one_process"]}), flush=True)
-        for mode in args.modes.split(","):
-            n_workers = int(mode.split("_")[1])
-            t = time.perf_counter()
-            with lc.connect(f"local:{n_workers}", pin=not mode.endswith("unpinned"),
-                            cache_dir=args.cache_dir) as cluster:
-                startup = time.perf_counter() - t
-                warm = {}
-                for address in cluster.client.scheduler_info(n_workers=-1)["workers"]:
-                    runs = [cluster.client.submit(lc._worker.call, cluster.setup, _timed_chunk, warm_x0, {},
-                                                  workers=[address], pure=False).result() for _ in range(2)]
-                    warm[address] = {"first_chunk_s": runs[0][0], "second_chunk_s": runs[1][0],
-                                     "compile_s": runs[0][0] - runs[1][0], "cores": runs[0][2]}
-                t = time.perf_counter()
-                lc.generate_dataset(work / mode, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
-                                    cluster=cluster, progress=False)
-                wall = time.perf_counter() - t
-            data = load_dataset(work / mode)
-            base = out["modes"]["one_process"]["paths_per_s"]
-            out["modes"][mode] = {"startup_s": startup, "workers": list(warm.values()), "wall_s": wall,
-                                  "paths_per_s": args.n_paths / wall,
-                                  "ratio_to_one_process": args.n_paths / wall / base,
-                                  "solved": int(data["success"].sum()), **_compare(data, reference)}
-            print(json.dumps({mode: out["modes"][mode]}), flush=True)
+        for _ in range(args.rounds):
+            out["rounds"].append(_one_round(args, work, warm_x0))
     finally:
         shutil.rmtree(work, ignore_errors=True)
+    best = {mode: max(r[mode]["paths_per_s"] for r in out["rounds"]) for mode in out["rounds"][0]}
+    out["best_paths_per_s"] = best
+    out["best_ratio_to_one_process"] = {mode: v / best["one_process"] for mode, v in best.items()}
     out["load_after"] = load()
     out["jax"] = jax.__version__
     out["numpy"] = np.__version__
@@ -367,6 +380,7 @@ def main(argv=None) -> int:
     parser.add_argument("--chunk-size", type=int, default=32)
     parser.add_argument("--seed", type=int, default=2611, help="the benchmark's own seed (default 2611)")
     parser.add_argument("--modes", default="cluster_1,cluster_2,cluster_2_unpinned")
+    parser.add_argument("--rounds", type=int, default=1, help="paths: rounds of all modes, alternated")
     parser.add_argument("--n-chunks", type=int, default=128, help="overhead: chunks")
     parser.add_argument("--engine", default="dask", choices=("dask", "ray"))
     parser.add_argument("--cache-dir", default=os.path.expanduser("~/.cache/landing_jax_helper"),
