@@ -5,8 +5,8 @@
     nice -n 10 python experiments/bench_cluster.py identity --n-paths 64
     nice -n 10 python experiments/bench_cluster.py engines --engine dask   # or ray, where installed
 
-`paths` (the default): the same dataset (`--n-paths` paths, seed `--seed`, chunks of `--chunk-
-size`, the shipped `landing_jax.solve`) made, each in a fresh directory, by
+`paths` (the default): the same dataset (`--n-paths` paths, seed `--seed`, chunks of
+`--chunk-size`, the shipped `landing_jax.solve`) made, each in a fresh directory, by
 `landing_jax.data.generate_dataset` in this process (`one_process`), then by
 `landing_jax.cluster.generate_dataset` on local clusters (`--modes`): `cluster_1`, `cluster_2`
 (the workers pinned to their own cores) and `cluster_2_unpinned`; `--rounds` times, alternated.
