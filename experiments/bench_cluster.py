@@ -27,6 +27,9 @@ becomes the limit of a large cluster.
 `identity`: one process and `local:2` with `solve_kwargs={"workers": 1}` (each chunk solved as
 one program, as a worker with one core does): the two datasets must be byte-identical.
 
+`model`: the cost model of docs/cluster.md for N machines like this one, from the JSON files of
+`paths` and `overhead` (`--paths-json`, `--overhead-json`, `--total-paths`).
+
 `engines`: Ray or Dask distributed (whichever `--engine` names and is installed) on 2 worker
 processes: start-up, the round trip of one empty task, the throughput of 1000 empty tasks, a
 chunk-sized (870 kB) result, the memory of the processes, and what happens when a worker running
@@ -371,11 +374,51 @@ def engines(args) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------
+# model: what N machines would take, from the measurements above
+
+
+def model(args) -> dict:
+    """The cost model of docs/cluster.md, from the JSON of `paths` and `overhead`.
+
+    N hosts like this one, w = `--workers-per-host` one-core workers each, P = `--total-paths`
+    paths in chunks of c: T(N) = S + C + ceil(P / c / (N w)) t while the driver keeps up, where
+    t is a worker's seconds per chunk, all included (from the best `cluster_2` round: wall x 2 /
+    chunks; of it, o is the engine's overhead, `overhead`), d the driver's CPU seconds per chunk
+    (`overhead`), S the start-up and C the first chunk's extra time (program loading). The
+    driver handles at most 1 / d chunks a second: past N* = t / (w d) hosts the time is
+    P / c x d, whatever N."""
+    import math
+
+    runs = json.loads(Path(args.paths_json).read_text())
+    over = json.loads(Path(args.overhead_json).read_text())
+    c = runs["chunk_size"]
+    best = max((r for r in runs["rounds"]), key=lambda r: r["cluster_2"]["paths_per_s"])["cluster_2"]
+    t = 2 * best["wall_s"] / math.ceil(runs["n_paths"] / c)
+    o = over["cluster_2"]["overhead_s_per_chunk"]  # part of t
+    d = over["cluster_2"]["driver_cpu_s_per_chunk"]
+    startup = best["startup_s"]
+    first = max(w["compile_s"] for w in best["workers"])
+    w = args.workers_per_host
+    chunks = math.ceil(args.total_paths / c)
+    n_star = t / (w * d)
+    out = {"chunk_size": c, "t_s_per_chunk": t, "o_s_per_chunk": o, "d_s_per_chunk": d, "startup_s": startup,
+           "first_chunk_extra_s": first, "workers_per_host": w, "total_paths": args.total_paths,
+           "driver_limit_hosts": n_star, "driver_limit_paths_per_s": c / d, "hosts": {}}
+    for n in (1, 10, 100, 1000):
+        compute = math.ceil(chunks / (n * w)) * t
+        driver = chunks * d
+        out["hosts"][n] = {"seconds": startup + first + max(compute, driver), "driver_bound": driver > compute,
+                           "paths_per_s": args.total_paths / max(compute, driver)}
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("command", nargs="?", default="paths", choices=("paths", "overhead", "identity", "engines"))
+    parser.add_argument("command", nargs="?", default="paths",
+                        choices=("paths", "overhead", "identity", "engines", "model"))
     parser.add_argument("--n-paths", type=int, default=512)
     parser.add_argument("--chunk-size", type=int, default=32)
     parser.add_argument("--seed", type=int, default=2611, help="the benchmark's own seed (default 2611)")
@@ -385,14 +428,20 @@ def main(argv=None) -> int:
     parser.add_argument("--engine", default="dask", choices=("dask", "ray"))
     parser.add_argument("--cache-dir", default=os.path.expanduser("~/.cache/landing_jax_helper"),
                         help="the persistent compilation cache (this process and the workers)")
+    parser.add_argument("--paths-json", default="results/bench_cluster_paths.json", help="model: `paths` output")
+    parser.add_argument("--overhead-json", default="results/bench_cluster_overhead.json",
+                        help="model: `overhead` output")
+    parser.add_argument("--total-paths", type=int, default=1_000_000, help="model: paths to make")
+    parser.add_argument("--workers-per-host", type=int, default=2, help="model: one-core workers per host")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
-    if args.command != "engines":
+    if args.command not in ("engines", "model"):
         import jax
 
         jax.config.update("jax_enable_x64", True)
         jax.config.update("jax_compilation_cache_dir", args.cache_dir)
-    result = {"paths": paths, "overhead": overhead, "identity": identity, "engines": engines}[args.command](args)
+    commands = {"paths": paths, "overhead": overhead, "identity": identity, "engines": engines, "model": model}
+    result = commands[args.command](args)
     result["command"] = " ".join(["python", *sys.argv])
     out = Path(args.out or f"results/bench_cluster_{args.command}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
