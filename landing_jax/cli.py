@@ -39,19 +39,63 @@ VERIFY_KEYS = ("defect", "landing_error", "cost_rel_gap", "passed")
 
 
 def _solver_options(args) -> dict:
+    """The solver options of the command line, as plain values (JSON-able: a dataset's manifest
+    records them, and a cluster task carries them to its worker, which builds the objects)."""
+    rotated = _rotated_yaw(args.rotated_yaw)
     return {"n_steps": args.n_steps, "n_nodes": args.n_nodes, "n_times": args.n_times,
             "tf_predictor": args.tf_predictor, "yaw_wrap": args.yaw_wrap,
-            "rotated_yaw": _rotated_yaw(args.rotated_yaw),
+            **({} if rotated is None else {"rotated_yaw": list(rotated)}),
             **({} if getattr(args, "library", "default") == "default"
                else {"library": None if args.library == "none" else args.library})}
 
 
-def _rotated_yaw(text: str | None) -> tuple[float, ...]:
-    """Parse --rotated-yaw: None (the shipped candidates), 'none', or comma-separated radians."""
-    from .pipeline._pipeline import ROTATED_YAW
+@functools.cache
+def _configured(n_steps=30, n_nodes=81, n_times=100, tf_predictor="default", yaw_wrap="all",
+                rotated_yaw=None, library="default") -> dict:
+    """`solve`'s `problem` and `warm_start` for the command line's options (made once)."""
+    import dataclasses
 
+    from .pipeline import default_problem, default_warm_start
+    from .tf_predictor import default_predictor, load_predictor, reference_linear_predictor
+    from .warmstart import load_library
+
+    base = default_problem()
+    if tf_predictor == "default":
+        predictor = default_predictor()
+    elif tf_predictor == "linear":
+        predictor = reference_linear_predictor()
+    else:
+        try:
+            predictor = load_predictor(tf_predictor)
+        except (OSError, ValueError) as e:
+            raise UsageError(f"cannot load the t_f predictor {tf_predictor}: {e}") from None
+    homotopy = dataclasses.replace(base.homotopy, n_steps=n_steps, yaw_wrap=yaw_wrap,
+                                   **({} if rotated_yaw is None else {"rotated_yaw": tuple(rotated_yaw)}))
+    problem = dataclasses.replace(base, n_nodes=n_nodes, n_times=n_times, tf_predictor=predictor,
+                                  homotopy=homotopy)
+    warm = default_warm_start()
+    if library != "default":
+        try:
+            warm = dataclasses.replace(warm, library=None if library is None else load_library(library))
+        except (OSError, ValueError, KeyError) as e:
+            raise UsageError(f"cannot load the library {library}: {e}") from None
+    return {"problem": problem, "warm_start": warm}
+
+
+def configured_solve(x0, solve_fn=None, **options):
+    """`solve_fn(x0, problem, warm_start)` (default `landing_jax.solve`) with the problem and
+    warm start that the command line's plain `options` (`_solver_options`) describe."""
+    if solve_fn is None:
+        from .pipeline import solve as solve_fn
+    if "rotated_yaw" in options:
+        options["rotated_yaw"] = tuple(options["rotated_yaw"])
+    return solve_fn(x0, **_configured(**options))
+
+
+def _rotated_yaw(text: str | None) -> tuple[float, ...] | None:
+    """Parse --rotated-yaw: None (the shipped candidates), 'none', or comma-separated radians."""
     if text is None:
-        return ROTATED_YAW
+        return None
     if text.strip().lower() == "none":
         return ()
     try:
@@ -78,16 +122,16 @@ def _cmd_solve(args) -> int:
     from .data._atomic import _atomic_savez
     from .pipeline import solve_chunked, solve_verified
 
-    chunking = {"batch_size": args.batch_size, "progress": not args.no_progress}
+    chunking = {"progress": not args.no_progress}
     refined = 0
     # Every success is verified independently; those that fail are re-solved on a twice finer
     # mesh, and saved as VERIFICATION_FAILED failures if they fail again.
     run_solve = solve_chunked if args.no_verify else solve_verified
     if args.cluster:
-        result = _on_cluster(args, x0=x0, solve_fn=functools.partial(run_solve, batch_size=args.batch_size),
+        result = _on_cluster(args, x0=x0, solve_fn=functools.partial(configured_solve, solve_fn=run_solve),
                              options=options)
     else:
-        result = run_solve(x0, **chunking, **options)
+        result = configured_solve(x0, solve_fn=functools.partial(run_solve, **chunking), **options)
     if args.no_verify:
         solution = result
     else:
@@ -128,7 +172,7 @@ def _cmd_dataset(args) -> int:
         out = _on_cluster(args, options=options)
     else:
         out = generate_dataset(args.out, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
-                               progress=not args.no_progress, solve_kwargs=options)
+                               progress=not args.no_progress, solve_fn=configured_solve, solve_kwargs=options)
     pairs = export_pairs(out)
     with np.load(pairs) as p:
         print(f"dataset in {out}: {int(p['n_success'])}/{args.n_paths} paths, "
@@ -153,7 +197,7 @@ def _on_cluster(args, *, options, x0=None, solve_fn=None):
         if x0 is None:
             return cluster.generate_dataset(args.out, args.n_paths, cluster=connected, seed=args.seed,
                                             chunk_size=args.chunk_size, progress=not args.no_progress,
-                                            solve_kwargs=options)
+                                            solve_fn=configured_solve, solve_kwargs=options)
         return cluster.solve_many(x0, cluster=connected, chunk_size=args.batch_size, solve_fn=solve_fn,
                                   progress=not args.no_progress, **options)
 
@@ -166,7 +210,7 @@ def _cmd_library(args) -> int:
     # The library is solved by the homotopies from the origin alone (no library: it is made
     # from scratch), with every success verified.
     generate_dataset(args.work, args.n_paths, seed=args.seed, chunk_size=args.chunk_size,
-                     progress=not args.no_progress,
+                     progress=not args.no_progress, solve_fn=configured_solve,
                      solve_kwargs={**_solver_options(args), "library": None})
     data = load_dataset(args.work)
     ok = data["success"]
@@ -235,7 +279,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--random", type=int, help="solve N random states of the initial set")
     p.add_argument("--seed", type=int, default=0, help="seed for --random (default 0)")
     p.add_argument("--out", default="results/solution.npz", help="output .npz")
-    p.add_argument("--batch-size", type=int, default=64, help="paths per compiled batch")
+    p.add_argument("--batch-size", type=int, default=64,
+                   help="rows per task with --cluster (default 64); without it, any batch runs "
+                        "through programs of one compiled size")
     p.add_argument("--cluster", help=cluster_help + ": one task per --batch-size rows")
     p.add_argument("--no-verify", action="store_true",
                    help="skip the independent diffrax verification of each success (and the "

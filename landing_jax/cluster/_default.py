@@ -1,21 +1,14 @@
-"""The default solve of a cluster task: `landing_jax.solve`, splitting each chunk as the driver would.
+"""The default solve of a cluster task: `landing_jax.solve` itself.
 
-Why: `landing_jax.solve` splits a batch into concurrent sub-batches, one per usable core of its
-process (`workers`), and the answers depend on that split beyond rounding: a row's cascade can
-end on another extremal (measured: costs up to 0.31 apart on 512 paths, docs/cluster.md). A
-worker pinned to one core would split a chunk otherwise than the driver's process, and two
-workers with different cores otherwise than each other. With the driver's `workers` fixed for
-every task, each chunk is solved as a single-process run on the driver's machine solves it,
-whichever worker runs it (on a one-core worker the sub-batches share its core, which measured
-as fast as one program there).
+`landing_jax.solve` runs every batch through compiled programs of a fixed number of rows
+(`Execution.rows`), whatever its size and however many programs run at once, so a row's answer
+does not depend on the worker, its cores or the chunk it is in: a chunk is solved on any worker
+as a single-process run solves it (tests/test_cluster.py checks it bit for bit).
 """
 
-import functools
-
-from .._concurrent import default_workers
 from ..pipeline import solve
 
 
-def default_solve() -> functools.partial:
-    """Return `landing_jax.solve` with `workers` set to this process's default."""
-    return functools.partial(solve, workers=default_workers())
+def default_solve():
+    """Return the solve a cluster task runs by default (`landing_jax.solve`)."""
+    return solve
