@@ -1,6 +1,20 @@
 """Closed-loop controllers compared with the optimal landings: nonlinear MPC tracking an optimal
-path (the paper's section 4) and feedback from a learned value function (its section 5)."""
+path (the paper's section 4), feedback from a learned value function (its section 5), and a
+learned state feedback trained by sampling the states its own closed loops visit (issue 25)."""
 
+from ._closed_loop import ClosedLoopSimulator, Flights, FlightStatus, flight_messages, fly
+from ._dataset import solve_states
+from ._features import costate_turned_back, features, turned_to_zero_yaw
+from ._fit import FitHistory, feedback_loss, fit_feedback
+from ._io import (
+    DEFAULT_CONTROLLER_PATH,
+    DEFAULT_VALUE_PATH,
+    default_controller,
+    default_value_feedback,
+    load_controller,
+    save_controller,
+)
+from ._lqr import HoverLQR, care, hover_lqr
 from ._mpc import (
     MPC,
     ClosedLoop,
@@ -10,6 +24,7 @@ from ._mpc import (
     default_weights,
     reference_from_costates,
 )
+from ._network import LearnedFeedback, make_feedback_network, training_targets
 from ._value_feedback import (
     TrainingHistory,
     ValueClosedLoop,
@@ -23,6 +38,30 @@ from ._value_feedback import (
 
 __all__ = [
     "ClosedLoop",
+    "ClosedLoopSimulator",
+    "DEFAULT_CONTROLLER_PATH",
+    "DEFAULT_VALUE_PATH",
+    "FitHistory",
+    "FlightStatus",
+    "Flights",
+    "HoverLQR",
+    "LearnedFeedback",
+    "care",
+    "costate_turned_back",
+    "default_controller",
+    "default_value_feedback",
+    "features",
+    "feedback_loss",
+    "fit_feedback",
+    "flight_messages",
+    "fly",
+    "hover_lqr",
+    "load_controller",
+    "make_feedback_network",
+    "save_controller",
+    "solve_states",
+    "training_targets",
+    "turned_to_zero_yaw",
     "HorizonSolution",
     "MPC",
     "MPCWeights",
