@@ -240,6 +240,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pairs", action="store_true",
                    help="train on every state of each path (time to go), not only x0")
     p.set_defaults(run=_cmd_train_tf)
+    from .control._cli import add_commands
+    add_commands(sub)
     return parser
 
 

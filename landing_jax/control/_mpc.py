@@ -185,6 +185,9 @@ class MPC(eqx.Module):
     - `sim_rtol`, `sim_atol`: tolerances of the diffrax simulation of the true system.
     - `landing_tolerance`: the closed loop has landed (and stops) once |g(x)|_2 <= this
       (1e-2: centimetre and centiradian level; the MPC does not hit g = 0 exactly).
+    - `plant`: the system the closed loop flies (its dynamics and running cost), when it is not
+      the `model` the controller predicts with (default None: the model itself), e.g. a heavier
+      quadrotor for a robustness test.
     """
 
     model: AbstractOptimalControlProblem
@@ -200,6 +203,7 @@ class MPC(eqx.Module):
     sim_rtol: float = eqx.field(static=True, default=1e-8)
     sim_atol: float = eqx.field(static=True, default=1e-8)
     landing_tolerance: float = eqx.field(static=True, default=1e-2)
+    plant: AbstractOptimalControlProblem | None = None
 
     def predict(
         self, x0: Float[Array, " n"], controls: Float[Array, "H m"]
@@ -265,9 +269,11 @@ class MPC(eqx.Module):
     def simulate(
         self, x: Float[Array, " n"], u: Float[Array, " m"], duration: Float[Array, ""]
     ) -> tuple[Float[Array, " n"], Float[Array, ""]]:
-        """Return (x(duration), integral of L(x, u) over it): the true system from x with u held
-        for `duration` >= 0 (0 allowed), by diffrax Tsit5 with adaptive steps."""
-        f, cost = self.model.dynamics, self.model.running_cost
+        """Return (x(duration), integral of L(x, u) over it): the true system (`plant`, default
+        the model) from x with u held for `duration` >= 0 (0 allowed), by diffrax Tsit5 with
+        adaptive steps."""
+        plant = self.model if self.plant is None else self.plant
+        f, cost = plant.dynamics, plant.running_cost
 
         def rhs(s, y, args):
             # time rescaled to s in [0, 1], so a zero-length step is a trivial solve
