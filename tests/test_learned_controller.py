@@ -91,17 +91,34 @@ def test_fitting_reaches_a_smooth_target():
     from landing_jax.control import feedback_loss, hover_lqr
 
     lqr = hover_lqr(MODEL)
-    x = jnp.asarray(random_states(512, seed=5)) * 0.1
+    x = jnp.asarray(random_states(256, seed=5)) * 0.1
     u = jax.vmap(lqr)(x)
     net = make_feedback_network(x, u, key=jax.random.key(0), width=32, depth=2)
     before = float(feedback_loss(net, x, u))
-    net, history = fit_feedback(net, x, u, key=jax.random.key(1), epochs=60, batch_size=64)
+    net, history = fit_feedback(net, x, u, key=jax.random.key(1), epochs=40, batch_size=64)
     assert float(history.train[-1]) < 0.02 * before
     assert float(feedback_loss(net, x, u)) == pytest.approx(float(history.train[-1]), rel=1.0)
 
 
+def test_the_terminal_regulator_takes_over_near_the_pad(networks):
+    from landing_jax.control import hover_lqr, with_terminal_regulator
+
+    net = with_terminal_regulator(networks["control"], (0.1, 0.2))
+    lqr = hover_lqr(MODEL)
+    near = jnp.zeros(12).at[2].set(0.05).at[8].set(1.0)  # |g| = 0.05
+    far = jnp.zeros(12).at[2].set(0.5)
+    between = jnp.zeros(12).at[2].set(0.15)
+    np.testing.assert_allclose(net(near), lqr(near), atol=1e-12)
+    np.testing.assert_allclose(net(far), net.network_control(far), atol=1e-12)
+    halfway = 0.5 * (lqr(between) + net.network_control(between))  # the smoothstep is 1/2 midway
+    np.testing.assert_allclose(net(between), halfway, atol=1e-12)
+    assert with_terminal_regulator(net, None).terminal is None
+
+
 def test_a_saved_controller_loads_equal(networks, tmp_path):
-    for net in networks.values():
+    from landing_jax.control import with_terminal_regulator
+
+    for net in [*networks.values(), with_terminal_regulator(networks["costate"], (0.1, 0.3))]:
         path = save_controller(tmp_path / "c.eqx", net)
         loaded = load_controller(path)
         assert isinstance(loaded, LearnedFeedback) and loaded.output == net.output

@@ -24,7 +24,7 @@ from ._mpc import (
     default_weights,
     reference_from_costates,
 )
-from ._network import LearnedFeedback, make_feedback_network, training_targets
+from ._network import LearnedFeedback, make_feedback_network, training_targets, with_terminal_regulator
 from ._value_feedback import (
     TrainingHistory,
     ValueClosedLoop,
@@ -62,6 +62,7 @@ __all__ = [
     "solve_states",
     "training_targets",
     "turned_to_zero_yaw",
+    "with_terminal_regulator",
     "HorizonSolution",
     "MPC",
     "MPCWeights",

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import Quadrotor
+from ._lqr import HoverLQR
 from ._network import ACTIVATIONS, LearnedFeedback
 from ._value_feedback import ValueFeedback, ValueNetwork
 
@@ -41,7 +42,8 @@ _N_OUTPUTS = {"control": 4, "costate": 12}
 def _header(controller) -> dict[str, Any]:
     if isinstance(controller, LearnedFeedback):
         hyper = {"output": controller.output, "width": controller.width, "depth": controller.depth,
-                 "activation": controller.activation}
+                 "activation": controller.activation,
+                 "terminal_radii": list(controller.terminal_radii) if controller.terminal is not None else None}
         dtype = controller.feature_mean.dtype
     elif isinstance(controller, ValueFeedback) and isinstance(controller.value, ValueNetwork):
         mlp = controller.value.mlp
@@ -66,9 +68,12 @@ def _skeleton(name: str, hyper: dict[str, Any], dtype):
         p = _N_OUTPUTS[hyper["output"]]
         mlp = eqx.nn.MLP(11, p, int(hyper["width"]), int(hyper["depth"]),
                          activation=ACTIVATIONS[hyper["activation"]], key=key, dtype=dtype)
+        radii = hyper.get("terminal_radii")
+        terminal = None if radii is None else HoverLQR(model, jnp.zeros((4, 12), dtype))
         return LearnedFeedback(mlp, jnp.zeros(11, dtype), jnp.ones(11, dtype), jnp.zeros(p, dtype),
                                jnp.ones(p, dtype), model, hyper["output"], int(hyper["width"]),
-                               int(hyper["depth"]), hyper["activation"])
+                               int(hyper["depth"]), hyper["activation"], terminal,
+                               (0.0, 0.0) if radii is None else (float(radii[0]), float(radii[1])))
     if name == "ValueFeedback":
         mlp = eqx.nn.MLP(12, "scalar", int(hyper["width"]), int(hyper["depth"]), activation=jnp.tanh,
                          key=key, dtype=dtype)

@@ -10,6 +10,13 @@ so a network of x alone suffices. The network sees the 11 yaw-free features of x
 
 Outputs are normalised too (network output o, value = mean + scale * o), so that every output
 is of order one whatever its units. The normalisation constants are data, not trained.
+
+Near the terminal set the optimal feedback is not smooth: the optimal control reaches the set
+with |u - u_d| = 1 (H = 0 there), from a direction that depends on the approach, so a smooth
+network can only approximate it, and its closed loop may settle on a point a little off the
+set. An optional terminal regulator (`terminal`, e.g. the hover LQR) takes over inside
+|g(x)| < `terminal_radii[1]`, blended smoothly, alone inside `terminal_radii[0]`; it makes the
+landing set's neighbourhood attract every flight that gets there.
 """
 
 from collections.abc import Callable
@@ -22,6 +29,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from ..models import Quadrotor
 from ..ocp import PontryaginSystem
 from ._features import costate_turned_back, features, turned_to_zero_yaw
+from ._lqr import HoverLQR, hover_lqr
 
 ACTIVATIONS: dict[str, Callable] = {"tanh": jnp.tanh, "gelu": jax.nn.gelu, "softplus": jax.nn.softplus,
                                      "silu": jax.nn.silu}
@@ -38,6 +46,9 @@ class LearnedFeedback(eqx.Module):
     - `model`: the quadrotor the feedback was made for (hover control, Pontryagin's u*).
     - `output`: "control" or "costate".
     - `width`, `depth`, `activation`: the MLP's hyperparameters (kept to rebuild it from a file).
+    - `terminal`: None, or a regulator blended in near the terminal set (see the module's docstring).
+    - `terminal_radii`: (inner, outer) radii in |g(x)|_2 of the blend (the network's weight
+      rises as a smoothstep from 0 at the inner to 1 at the outer radius).
     """
 
     mlp: eqx.nn.MLP
@@ -50,6 +61,8 @@ class LearnedFeedback(eqx.Module):
     width: int = eqx.field(static=True)
     depth: int = eqx.field(static=True)
     activation: str = eqx.field(static=True)
+    terminal: HoverLQR | None = None
+    terminal_radii: tuple[float, float] = eqx.field(static=True, default=(0.0, 0.0))
 
     def normalised_output(self, x: Float[Array, " 12"]) -> Float[Array, " p"]:
         """Return the MLP's raw output at x (what the training loss compares)."""
@@ -67,12 +80,35 @@ class LearnedFeedback(eqx.Module):
             raise ValueError("a control network has no costate")
         return costate_turned_back(self.turned_output(x), x[8])
 
-    def __call__(self, x: Float[Array, " 12"]) -> Float[Array, " 4"]:
-        """Return the feedback control u = pi(x), shape (4,)."""
+    def network_control(self, x: Float[Array, " 12"]) -> Float[Array, " 4"]:
+        """Return the network's own control at x (without the terminal regulator), shape (4,)."""
         out = self.turned_output(x)
         if self.output == "control":
             return out
         return PontryaginSystem(self.model).optimal_control(turned_to_zero_yaw(x), out)
+
+    def __call__(self, x: Float[Array, " 12"]) -> Float[Array, " 4"]:
+        """Return the feedback control u = pi(x), shape (4,)."""
+        u = self.network_control(x)
+        if self.terminal is None:
+            return u
+        inner, outer = self.terminal_radii
+        s = jnp.clip((jnp.linalg.norm(self.model.terminal_constraint(x)) - inner) / (outer - inner), 0.0, 1.0)
+        weight = s * s * (3.0 - 2.0 * s)
+        return weight * u + (1.0 - weight) * self.terminal(x)
+
+
+def with_terminal_regulator(net: LearnedFeedback, radii: tuple[float, float],
+                            regulator: HoverLQR | None = None) -> LearnedFeedback:
+    """Return `net` with a terminal regulator (default: `hover_lqr(net.model)`) blended in
+    between the radii (inner, outer) of |g(x)|_2; radii (0, 0) or None removes it."""
+    fields = {f: getattr(net, f) for f in net.__dataclass_fields__}
+    if radii is None or radii[1] <= 0:
+        return LearnedFeedback(**{**fields, "terminal": None, "terminal_radii": (0.0, 0.0)})
+    if not 0 <= radii[0] < radii[1]:
+        raise ValueError(f"terminal radii must satisfy 0 <= inner < outer, got {radii}")
+    regulator = hover_lqr(net.model) if regulator is None else regulator
+    return LearnedFeedback(**{**fields, "terminal": regulator, "terminal_radii": (float(radii[0]), float(radii[1]))})
 
 
 def make_feedback_network(

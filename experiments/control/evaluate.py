@@ -1,0 +1,149 @@
+"""Issue 25's evaluation: learned feedback, MPC and value feedback on the same uniform S0 states.
+
+    python experiments/control/evaluate.py --work results/controller_work --out results/control
+
+On `--n` (1000) uniform S0 states of seed `--seed` (25001: no test, benchmark or training run
+uses it), it
+
+1. solves the optimal landings (`landing_jax.solve`, chunks of 256, stored resumably in
+   OUT/optimal_<seed>/ in the dataset format);
+2. flies every controller named (`--controllers`, default: the learned controller of every
+   round in WORK, the shipped one, and the shipped value feedback; `mpc` on the first
+   `--mpc-subset` states) with `ClosedLoopSimulator` (t_max 60 s, landed when |g(x)| <= 0.05
+   with z >= -0.05 m all along);
+3. reports per controller: landed %, and over the rows that landed (and whose optimum was
+   solved) the closed-loop cost / optimal cost (mean, 99th percentile, max);
+4. with `--mass` also the plant 10% heavier and 10% lighter, with `--tight` the landed rate at
+   |g(x)| <= 0.01.
+
+Writes OUT/evaluation.json (every number) and OUT/table.md (the table of docs/control.md), and
+prints the table.
+"""
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/landing_jax_helper"))
+
+import numpy as np  # noqa: E402
+
+from landing_jax.control import (  # noqa: E402
+    ClosedLoopSimulator,
+    default_controller,
+    default_value_feedback,
+    load_controller,
+    solve_states,
+)
+from landing_jax.control._mpc_flights import fly_mpc  # noqa: E402
+from landing_jax.data import load_dataset  # noqa: E402
+from landing_jax.models import Quadrotor, sample_initial_states  # noqa: E402
+
+
+def optimal(out: Path, x0: np.ndarray, seed: int) -> dict:
+    folder = solve_states(out / f"optimal_{seed}", x0, seed=seed, chunk_size=256, progress=False,
+                          description=f"uniform S0, seed {seed}")
+    data = load_dataset(folder)
+    return {"cost": np.where(data["success"], data["cost"], np.nan), "tf": data["tf"], "success": data["success"]}
+
+
+def stats(flights: dict, opt_cost: np.ndarray) -> dict:
+    landed = flights["landed"]
+    both = landed & np.isfinite(opt_cost)
+    ratio = flights["cost"][both] / opt_cost[both]
+    out = {"n": int(landed.size), "landed": float(landed.mean()), "n_landed": int(landed.sum()),
+           "status_counts": np.bincount(flights["status"], minlength=6).tolist()}
+    if ratio.size:
+        out.update(ratio_mean=float(ratio.mean()), ratio_p99=float(np.percentile(ratio, 99)),
+                   ratio_max=float(ratio.max()), ratio_median=float(np.median(ratio)),
+                   ratio_below_1=int((ratio < 1).sum()), min_z=float(np.min(flights["min_z"][landed])),
+                   t_land_mean=float(np.mean(flights["t_end"][landed])))
+    return out
+
+
+def fly(policy, x0, plant=None, **options) -> dict:
+    sim = ClosedLoopSimulator(Quadrotor() if plant is None else plant, **options)
+    start = time.perf_counter()
+    f = sim(policy, x0)
+    f.cost.block_until_ready()
+    seconds = time.perf_counter() - start
+    out = {k: np.asarray(getattr(f, k)) for k in ("landed", "status", "t_end", "landing_error", "cost", "min_z")}
+    out["seconds"] = seconds
+    return out
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", default="results/controller_work")
+    parser.add_argument("--out", default="results/control")
+    parser.add_argument("--n", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=25001)
+    parser.add_argument("--controllers", default="rounds,default,value",
+                        help="comma-separated: 'rounds' (every round of WORK), 'default', 'value', 'mpc', files")
+    parser.add_argument("--mpc-subset", type=int, default=64)
+    parser.add_argument("--mass", action="store_true", help="also fly the plant 10%% heavier and lighter")
+    parser.add_argument("--tight", action="store_true", help="also the landed rate at |g(x)| <= 0.01")
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.n))
+    opt = optimal(out, x0, args.seed)
+    print(f"optimal: {int(opt['success'].sum())}/{args.n} solved, mean cost {np.nanmean(opt['cost']):.4f}", flush=True)
+    results_path = out / "evaluation.json"
+    results = json.loads(results_path.read_text()) if results_path.exists() else {}
+    results["optimal"] = {"n": args.n, "seed": args.seed, "solved": int(opt["success"].sum()),
+                          "cost_mean": float(np.nanmean(opt["cost"]))}
+    names = []
+    for name in args.controllers.split(","):
+        if name == "rounds":
+            rounds = sorted(Path(args.work).glob("round_*/controller.eqx"), key=lambda p: int(p.parent.name[6:]))
+            names += [str(p) for p in rounds]
+        else:
+            names.append(name)
+    summary = json.loads((Path(args.work) / "summary.json").read_text()) if (Path(args.work) / "summary.json").exists() else {}
+    for name in names:
+        if name == "mpc":
+            n = args.mpc_subset
+            start = time.perf_counter()
+            f = fly_mpc(x0[:n])
+            seconds = time.perf_counter() - start
+            flights = {k: np.asarray(getattr(f, k)) for k in ("landed", "status", "t_end", "landing_error", "cost",
+                                                               "min_z")}
+            entry = stats(flights, opt["cost"][:n])
+            entry.update(seconds=seconds, subset=n)
+            # the learned controller on the same subset, for a like-for-like row
+            results[name] = entry
+            print(name, json.dumps(entry), flush=True)
+            continue
+        if name == "default":
+            policy = default_controller()
+        elif name == "value":
+            policy = default_value_feedback().control
+        else:
+            policy = load_controller(name)
+        flights = fly(policy, x0)
+        entry = stats(flights, opt["cost"])
+        entry["seconds"] = flights["seconds"]
+        if name.endswith("controller.eqx"):
+            r = Path(name).parent.name[6:]
+            entry["round"] = int(r)
+            entry["pairs"] = summary.get(r, {}).get("pairs")
+        if args.tight:
+            tight = fly(policy, x0, landing_tolerance=0.01)
+            entry["tight"] = stats(tight, opt["cost"])
+        if args.mass:
+            for scale in (1.1, 0.9):
+                entry[f"mass_{scale}"] = stats(fly(policy, x0, plant=Quadrotor(mass=2.0 * scale)), opt["cost"])
+        results[name] = entry
+        print(name, json.dumps(entry), flush=True)
+        results_path.write_text(json.dumps(results, indent=1))
+    results_path.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
