@@ -156,6 +156,17 @@ def test_visited_states_come_from_the_flights_and_late_ones_from_their_end():
     assert set(np.round(t[t <= 2.0], 1)) <= {1.6, 1.7, 1.8, 1.9, 2.0}
 
 
+def test_the_focus_share_of_visited_states_comes_from_the_worst_flights():
+    times = np.linspace(0.0, 10.0, 11)
+    states = np.broadcast_to(np.arange(3.0)[:, None, None], (3, 11, 12)).copy()  # entries = flight index
+    badness = np.array([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(1)
+    chosen = choose_visited_states(times, states, np.full(3, 10.0), 90, late_share=0.0, late_window=0.2,
+                                   rng=rng, badness=badness, focus_share=0.5)
+    counts = np.bincount(chosen[:, 0].astype(int), minlength=3)
+    assert list(counts) == [15, 15, 60]  # 45 spread evenly over the 3 flights, 45 from the bad one
+
+
 def run_cli(*args, cwd):
     return subprocess.run([sys.executable, "-m", "landing_jax", *args], capture_output=True, text=True, cwd=cwd)
 

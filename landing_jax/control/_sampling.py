@@ -6,9 +6,14 @@ paths alone is flown on the states its own closed loop reaches; small errors tak
 training distribution, where the errors grow. So, in rounds:
 
 0. solve `n_initial` optimal landings from uniform S0 states and train a network on them;
-1. fly the current network from `n_flights` fresh S0 states (`ClosedLoopSimulator`);
+1. fly the current network from `n_flights` fresh S0 states (`ClosedLoopSimulator`), and
+   solve the optimal landings from those states too (`solve_starts`: more S0 paths, and each
+   flight's cost over the optimal cost);
 2. pick `n_per_round` of the states those flights visit, at later and later times (a share
    `late_share` of them in the last `late_window` of each flight, the rest anywhere in it);
+   a share `focus_share` of them from the flights that did worst (those that did not land,
+   and those whose cost ratio exceeds 1 by `ratio_scale` or more; fewer from those in between),
+   the rest from all flights alike;
 3. solve the optimal landings from them (`landing_jax.solve`, chunks of `chunk_size` rows) and
    add every solved path to the data;
 4. train the network again on all the data (from the previous round's weights), and repeat.
@@ -21,7 +26,9 @@ run restarts where it stopped (`train_controller` with the same folder and confi
     round_0/controller.eqx                the network trained after the round
     round_0/fit.npz                       its training losses
     round_r/flights.npz  (r >= 1)         the closed loops of round r-1's network
-    round_r/data/                         the landings solved from the states they visited
+    round_r/starts/                       the landings solved from their initial states
+    round_r/chosen.npy                    the visited states chosen
+    round_r/data/                         the landings solved from them
     summary.json                          per round: data, flights landed, time spent
 
 The seeds are the loop's own (`seed` and offsets), never those of a benchmark or test.
@@ -59,6 +66,10 @@ class SamplingConfig:
     - `n_flights`: closed loops flown per round; `n_per_round`: visited states solved per round.
     - `late_share`, `late_window`: the share of the chosen states taken in the last
       `late_window` (a fraction) of their flight's duration; the rest uniform over the flight.
+    - `solve_starts`: also solve the flights' initial states (needed by `focus_share`).
+    - `focus_share`, `ratio_scale`: the share of the chosen states drawn from flights in
+      proportion to how badly they did: 1 for a flight that did not land, else
+      min(1, (cost ratio - 1) / `ratio_scale`).
     - `chunk_size`: rows per solve.
     - `output`, `width`, `depth`, `activation`: the network (`make_feedback_network`).
     - `epochs_first`, `epochs_round`: training epochs in round 0 and in later rounds (these
@@ -74,6 +85,9 @@ class SamplingConfig:
     n_per_round: int = 1024
     late_share: float = 0.5
     late_window: float = 0.3
+    solve_starts: bool = True
+    focus_share: float = 0.5
+    ratio_scale: float = 0.05
     chunk_size: int = 256
     output: str = "control"
     width: int = 128
@@ -106,17 +120,28 @@ def pairs_of(folders: list[Path]) -> dict[str, np.ndarray]:
 
 
 def choose_visited_states(times: np.ndarray, states: np.ndarray, t_end: np.ndarray, n: int, *,
-                          late_share: float, late_window: float, rng: np.random.Generator) -> np.ndarray:
+                          late_share: float, late_window: float, rng: np.random.Generator,
+                          badness: np.ndarray | None = None, focus_share: float = 0.0) -> np.ndarray:
     """Return n states (n, 12) visited by flights: flights drawn in turn (all, then again), each
     contributing the saved state nearest to a random time in [0, t_end] (a share `late_share`
-    of them in the last `late_window` of [0, t_end]).
+    of them in the last `late_window` of [0, t_end]); with `badness` (B,) >= 0, a share
+    `focus_share` of the n come from flights drawn with probability proportional to it.
 
     **Arguments:** `times` (K,) the save times, `states` (B, K, 12), `t_end` (B,) stop times.
     """
     usable = np.flatnonzero(np.isfinite(t_end) & (t_end > 0))
     if usable.size == 0:
         raise ValueError("no flight to choose states from")
-    flights = rng.permutation(np.resize(rng.permutation(usable), n))
+    n_focus = 0
+    if badness is not None and focus_share > 0:
+        weight = np.where(np.isfinite(badness[usable]), np.maximum(badness[usable], 0.0), 0.0)
+        if weight.sum() > 0:
+            n_focus = int(round(focus_share * n))
+            focus = rng.choice(usable, size=n_focus, p=weight / weight.sum())
+    flights = np.resize(rng.permutation(usable), n - n_focus)
+    if n_focus:
+        flights = np.concatenate([flights, focus])
+    flights = rng.permutation(flights)
     late = rng.random(n) < late_share
     start = np.where(late, (1.0 - late_window) * t_end[flights], 0.0)
     t = start + rng.random(n) * (t_end[flights] - start)
@@ -126,6 +151,47 @@ def choose_visited_states(times: np.ndarray, states: np.ndarray, t_end: np.ndarr
     for i in np.flatnonzero(~np.all(np.isfinite(chosen), axis=1)):
         finite = np.flatnonzero(np.all(np.isfinite(states[flights[i]]), axis=1))
         chosen[i] = states[flights[i], finite[-1]]
+    return chosen
+
+
+def _visited_states(here: Path, net, simulator, config: SamplingConfig, r: int, solve_fn, progress, record,
+                    log) -> np.ndarray:
+    """Round r's steps 1-2 (resumable): fly, solve the starts, choose the visited states."""
+    chosen_file = here / "chosen.npy"
+    if chosen_file.exists():
+        return np.load(chosen_file)
+    flights_file = here / "flights.npz"
+    if flights_file.exists():
+        with np.load(flights_file) as f:
+            saved = {k: f[k] for k in f.files}
+    else:
+        x0 = np.asarray(sample_initial_states(jax.random.key(config.seed + r), config.n_flights))
+        flights = simulator(net, x0)
+        saved = {"x0": x0, **{k: np.asarray(getattr(flights, k)) for k in
+                              ("landed", "status", "cost", "t_end", "landing_error", "times", "states")}}
+        np.savez(flights_file, **{k: v.astype(np.float32) if k == "states" else v for k, v in saved.items()})
+        record["flights_landed"] = float(saved["landed"].mean())
+        record["flights_status"] = np.bincount(saved["status"], minlength=len(FlightStatus)).tolist()
+        log(f"round {r}: round {r - 1}'s network landed {saved['landed'].mean():.1%} of {len(saved['landed'])} "
+            f"flights (status counts {record['flights_status']})")
+    badness = None
+    if config.solve_starts:
+        starts = load_dataset(solve_states(here / "starts", saved["x0"], seed=config.seed + r,
+                                           chunk_size=config.chunk_size, solve_fn=solve_fn, progress=progress,
+                                           description=f"the starts of round {r}'s flights"))
+        ratio = saved["cost"] / np.where(starts["success"], starts["cost"], np.nan)
+        badness = np.where(saved["landed"], np.clip((ratio - 1.0) / config.ratio_scale, 0.0, 1.0), 1.0)
+        landed_ratio = ratio[saved["landed"] & np.isfinite(ratio)]
+        if landed_ratio.size:
+            record["flights_ratio_mean"] = float(landed_ratio.mean())
+            record["flights_ratio_p99"] = float(np.percentile(landed_ratio, 99))
+            log(f"round {r}: cost / optimal of the landed flights: mean {landed_ratio.mean():.4f}, "
+                f"99th percentile {np.percentile(landed_ratio, 99):.4f}")
+    rng = np.random.default_rng(config.seed + 1000 + r)
+    chosen = choose_visited_states(saved["times"], saved["states"], saved["t_end"], config.n_per_round,
+                                   late_share=config.late_share, late_window=config.late_window, rng=rng,
+                                   badness=badness, focus_share=config.focus_share)
+    np.save(chosen_file, chosen)
     return chosen
 
 
@@ -189,29 +255,11 @@ def train_controller(
             generate_dataset(data_dir, config.n_initial, seed=config.seed, chunk_size=config.chunk_size,
                              progress=progress, **({} if solve_fn is None else {"solve_fn": solve_fn}))
         elif not (data_dir / "manifest.json").exists() or not controller_file.exists():
-            flights_file = here / "flights.npz"
-            if flights_file.exists():
-                with np.load(flights_file) as f:
-                    chosen = f["chosen"]
-            else:
-                x0 = np.asarray(sample_initial_states(jax.random.key(config.seed + r), config.n_flights))
-                flights = simulator(net, x0)
-                landed = np.asarray(flights.landed)
-                status = np.asarray(flights.status)
-                rng = np.random.default_rng(config.seed + 1000 + r)
-                chosen = choose_visited_states(np.asarray(flights.times), np.asarray(flights.states),
-                                               np.asarray(flights.t_end), config.n_per_round,
-                                               late_share=config.late_share, late_window=config.late_window,
-                                               rng=rng)
-                np.savez(flights_file, x0=x0, landed=landed, status=status, cost=np.asarray(flights.cost),
-                         t_end=np.asarray(flights.t_end), landing_error=np.asarray(flights.landing_error),
-                         chosen=chosen)
-                record["flights_landed"] = float(landed.mean())
-                record["flights_status"] = np.bincount(status, minlength=len(FlightStatus)).tolist()
-                log(f"round {r}: round {r - 1}'s network landed {landed.mean():.1%} of {len(landed)} flights "
-                    f"(status counts {record['flights_status']})")
+            chosen = _visited_states(here, net, simulator, config, r, solve_fn, progress, record, log)
             solve_states(data_dir, chosen, seed=config.seed + 1000 + r, chunk_size=config.chunk_size,
                          solve_fn=solve_fn, progress=progress, description=f"visited in round {r}")
+        if r and config.solve_starts:
+            folders.append(here / "starts")
         folders.append(data_dir)
         if controller_file.exists():
             net = load_controller(controller_file)
