@@ -105,7 +105,8 @@ def main():
             names += [str(p) for p in rounds]
         else:
             names.append(name)
-    summary = json.loads((Path(args.work) / "summary.json").read_text()) if (Path(args.work) / "summary.json").exists() else {}
+    summary_path = Path(args.work) / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     for name in names:
         if name == "mpc":
             n = args.mpc_subset
