@@ -6,6 +6,7 @@ from ._closed_loop import ClosedLoopSimulator, Flights, FlightStatus, flight_mes
 from ._dataset import solve_states
 from ._features import costate_turned_back, features, turned_to_zero_yaw
 from ._fit import FitHistory, feedback_loss, fit_feedback
+from ._guess import closed_loop_guess
 from ._io import (
     DEFAULT_CONTROLLER_PATH,
     DEFAULT_VALUE_PATH,
@@ -47,6 +48,7 @@ __all__ = [
     "HoverLQR",
     "LearnedFeedback",
     "care",
+    "closed_loop_guess",
     "costate_turned_back",
     "default_controller",
     "default_value_feedback",
