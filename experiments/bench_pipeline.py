@@ -7,9 +7,10 @@ the same shapes); scipy.integrate.solve_bvp runs the paper's Alg. 3 (K = 60 unif
 t_f guess 24, the t_f * H form) on the first `--scipy-count` of the same states. Writes
 results/bench_pipeline.json; the last printed line is one JSON object with s_per_path,
 success_rate, scipy_s_per_path, scipy_success_rate, ratio, compile_s (the first call, which
-compiles), peak_rss_mb, devices, workers (`landing_jax.solve`'s concurrent sub-batches),
-fast_path_rate (share of states the warm starts from the library solved, without the
-homotopies from the origin) and solves_per_path (an estimate from the kept candidate only:
+compiles, or loads the programs from the cache), peak_rss_mb, execution (the
+`Execution` it ran with: linear solver, rows per program, workers, devices), fast_path_rate
+(share of states the warm starts from the library solved, without the homotopies from the
+origin) and solves_per_path (an estimate from the kept candidate only:
 candidates run times its homotopy steps plus its start and final solves; a row the fast path
 failed also counts two solves per neighbour, the least a failed warm march takes, so the
 fallback's share is a lower bound). `--library none` runs the pipeline without the fast path.
@@ -34,9 +35,10 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import landing_jax  # noqa: E402
-from landing_jax._concurrent import default_workers  # noqa: E402
 from landing_jax.baselines.scipy_quadrotor import space_marching  # noqa: E402
+from landing_jax.cli import _configured, _rotated_yaw  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
+from landing_jax.pipeline import default_execution  # noqa: E402
 
 
 def main(argv=None):
@@ -45,9 +47,6 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--scipy-count", type=int, default=8)
     parser.add_argument("--n-steps", type=int, default=30)
-    parser.add_argument("--schedule", default=None, help="geometric|uniform|adaptive (default: shipped)")
-    parser.add_argument("--march-max-iterations", type=int, default=None)
-    parser.add_argument("--march-max-jacobians", type=int, default=None)
     parser.add_argument("--yaw-wrap", default=None, choices=["none", "predictor", "all"],
                         help="yaw-wrapped candidate copies (default: shipped, 'all')")
     parser.add_argument("--rotated-yaw", default=None,
@@ -61,21 +60,22 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), args.batch)).astype(args.dtype)
+    # The command line's options, made into `solve`'s problem and warm start as the CLI does.
     options = dict(n_steps=args.n_steps)
-    for key in ("schedule", "march_max_iterations", "march_max_jacobians", "yaw_wrap"):
-        if getattr(args, key) is not None:
-            options[key] = getattr(args, key)
+    if args.yaw_wrap is not None:
+        options["yaw_wrap"] = args.yaw_wrap
     if args.library is not None:
         options["library"] = None if args.library == "none" else args.library
     if args.rotated_yaw is not None:
-        from landing_jax.cli import _rotated_yaw
-
         options["rotated_yaw"] = _rotated_yaw(args.rotated_yaw)
+    configured = _configured(**options)
+    problem, warm = configured["problem"], configured["warm_start"]
+    execution = default_execution()
     t0 = time.perf_counter()
-    jax.block_until_ready(landing_jax.solve(x0, **options).tf)
+    jax.block_until_ready(landing_jax.solve(x0, problem, warm).tf)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    sol = landing_jax.solve(x0.copy(), **options)
+    sol = landing_jax.solve(x0.copy(), problem, warm)
     jax.block_until_ready(sol.tf)
     ours_s = (time.perf_counter() - t0) / args.batch
     success = np.asarray(sol.success)
@@ -87,12 +87,11 @@ def main(argv=None):
         scipy_cost.append(r.result.cost if r.success else np.nan)
     scipy_s = (time.perf_counter() - t0) / max(1, args.scipy_count)
     cost = np.asarray(sol.cost)[: args.scipy_count]
-    pipeline = landing_jax.pipeline._resolve_pipeline(None, options)
     fast = np.asarray(sol.fast_path)
     steps = np.asarray(sol.homotopy_steps)
-    solves = np.where(fast, pipeline.warm_neighbours * (steps + 2),
-                      pipeline.n_candidates * (steps + 1)
-                      + (pipeline.warm_neighbours * 2 if pipeline.library is not None else 0))
+    k = warm.neighbours
+    solves = np.where(fast, k * (steps + 2), problem.homotopy.n_candidates * (steps + 1)
+                      + (k * 2 if warm.library is not None else 0))
     both = np.asarray(scipy_ok) & success[: args.scipy_count]
     out = {
         "batch": args.batch,
@@ -114,8 +113,7 @@ def main(argv=None):
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "device": jax.devices()[0].platform,
-        "devices": len(jax.devices()),
-        "workers": default_workers(),
+        "execution": execution.describe(),
     }
     print(f"landing_jax: {ours_s:.3f} s/path, success {out['success_rate']:.3f} (batch {args.batch})")
     print(f"scipy Alg.3: {scipy_s:.3f} s/path, success {out['scipy_success_rate']:.3f} "

@@ -47,9 +47,8 @@ def main(argv=None):
     for start in range(0, args.n, args.batch):
         chunk = x0[start : start + args.batch]
         n = chunk.shape[0]
-        padded = landing_jax.pipeline.pad_rows(chunk, args.batch)
         t0 = time.perf_counter()
-        sol = landing_jax.solve(padded, **options)
+        sol = landing_jax.solve(chunk, **options)
         jax.block_until_ready(sol.tf)
         elapsed = time.perf_counter() - t0
         if start > 0:  # the first chunk includes compilation
@@ -61,8 +60,7 @@ def main(argv=None):
     verified_first = np.asarray(first_check.passed)[np.asarray(solution.success)]
     # Successes that fail the independent check are re-solved on a twice finer mesh; those
     # that fail again become VERIFICATION_FAILED failures (landing_jax.pipeline.refine_unverified).
-    result = landing_jax.pipeline.refine_unverified(solution, first_check, batch_size=args.batch,
-                                                    **options)
+    result = landing_jax.pipeline.refine_unverified(solution, first_check, **options)
     sol, check = result.solution, result.verification
     reasons = sol.reasons
     rows = []

@@ -12,21 +12,8 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
-import jax
-
-from ._devices import usable_cores
-
 T = TypeVar("T")
 R = TypeVar("R")
-
-
-def default_workers() -> int:
-    """Return how many programs `landing_jax.solve` runs at once by default: on a CPU backend
-    one per usable core not already given to a host device (at least one); elsewhere one (a
-    GPU runs one large batch best)."""
-    if jax.default_backend() != "cpu":
-        return 1
-    return max(1, usable_cores() // jax.local_device_count())
 
 
 def map_concurrently(fn: Callable[[T], R], items: Iterable[T], workers: int) -> list[R]:

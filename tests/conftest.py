@@ -28,6 +28,9 @@ jax.config.update("jax_compilation_cache_dir", str(_JAX_CACHE))
 # Subprocesses (the CLI, the sharded solve, a killed dataset run) use it too, and the CLI's own
 # default cache (~/.cache/landing_jax) stays out of the way of the tests.
 os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_JAX_CACHE)
+# landing_jax's own cache of compiled programs (`landing_jax.pipeline._programs`), in the same
+# session folder: every worker, subprocess and notebook kernel loads what another compiled.
+os.environ["LANDING_JAX_CACHE_DIR"] = str(_JAX_CACHE / "landing_jax")
 
 
 @pytest.fixture(scope="session")

@@ -143,9 +143,9 @@ def test_the_cli_runs_on_one_device_unless_told_to_split_the_cpu_into_host_devic
 
 def test_rotated_yaw_candidates_are_chosen_on_the_command_line():
     from landing_jax.cli import UsageError, _rotated_yaw
-    from landing_jax.pipeline._pipeline import ROTATED_YAW
+    from landing_jax.pipeline import ROTATED_YAW
 
-    assert _rotated_yaw(None) == ROTATED_YAW and len(ROTATED_YAW) == 2
+    assert _rotated_yaw(None) is None and len(ROTATED_YAW) == 2  # None: the problem's default
     assert _rotated_yaw("none") == ()
     assert _rotated_yaw("1.5, -0.5") == (1.5, -0.5)
     with pytest.raises(UsageError, match="--rotated-yaw"):

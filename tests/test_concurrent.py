@@ -1,6 +1,6 @@
 """Independent calls run at once in host threads: the results come back in order, the calls
-really overlap, an exception reaches the caller, and one worker means no thread at all; a
-batch is split into concurrent sub-batches only where each keeps enough rows."""
+really overlap, an exception reaches the caller, and one worker means no thread at all; the
+default execution runs one program per usable core on a CPU."""
 
 import threading
 
@@ -9,8 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from landing_jax._concurrent import default_workers, map_concurrently
-from landing_jax.pipeline._solve import MIN_PART_ROWS, part_count
+from landing_jax._concurrent import map_concurrently
 
 
 def test_results_come_back_in_the_order_of_the_items():
@@ -45,24 +44,20 @@ def test_one_worker_runs_every_call_in_the_calling_thread():
     assert map_concurrently(lambda k: threading.get_ident(), range(3), workers=1) == [me] * 3
 
 
-def test_a_cpu_process_defaults_to_one_worker_per_core():
-    assert default_workers() >= 1
+def test_a_cpu_process_runs_one_program_per_usable_core_by_default():
+    from landing_jax._devices import usable_cores
+    from landing_jax.pipeline import default_execution
+
+    execution = default_execution()
+    assert execution.workers >= 1
     if jax.default_backend() == "cpu" and jax.local_device_count() == 1:
-        from landing_jax._devices import usable_cores
-
-        assert default_workers() == usable_cores()
+        assert execution.workers == usable_cores()
 
 
-def test_sub_batches_are_only_made_where_each_keeps_enough_rows():
-    assert part_count(2 * MIN_PART_ROWS, 2) == 2
-    assert part_count(2 * MIN_PART_ROWS - 1, 2) == 1
-    assert part_count(4, 8) == 1  # a small batch stays one program
-    assert part_count(256, 4) == 4
-    assert part_count(256, 1) == 1
+@pytest.mark.parametrize("field", ["rows", "fallback_rows", "workers"])
+def test_an_execution_refuses_fewer_than_one_row_or_worker(field):
+    from landing_jax.bvp import LapackStaircase
+    from landing_jax.pipeline import Execution
 
-
-def test_solve_refuses_fewer_than_one_worker_before_compiling_anything():
-    import landing_jax
-
-    with pytest.raises(ValueError, match="workers must be at least 1"):
-        landing_jax.solve(np.zeros(12), workers=0)
+    with pytest.raises(ValueError, match=f"Execution.{field} must be at least 1"):
+        Execution(linear_solver=LapackStaircase(), **{field: 0})

@@ -94,7 +94,7 @@ def find_cycle(graph: dict[str, set[str]], within: set[str]) -> list[str]:
 
 def test_the_graph_sees_relative_and_function_local_imports():
     graph = import_graph()
-    assert "landing_jax.pipeline._pipeline" in graph["landing_jax.pipeline"]
+    assert "landing_jax.pipeline._solve" in graph["landing_jax.pipeline"]
     assert "landing_jax.pipeline" in graph["landing_jax.cli"]  # inside a function
 
 

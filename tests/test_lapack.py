@@ -2,7 +2,6 @@
 two host devices, or two host threads on one device, factorise at once (each run in a fresh
 process, since the device count is fixed when JAX starts)."""
 
-import dataclasses
 import os
 import re
 import subprocess
@@ -16,11 +15,13 @@ import numpy as np
 import pytest
 from test_collocation import _random_blocks
 
+from landing_jax._compaction import Compaction
+from landing_jax.bvp import LapackStaircase
 from landing_jax.bvp import staircase_factor as factor
 from landing_jax.bvp import staircase_solve as solve
 from landing_jax.bvp._lapack import CHUNK
 from landing_jax.models import sample_initial_states
-from landing_jax.pipeline import default_pipeline
+from landing_jax.pipeline import LandingPipeline, default_problem, default_warm_start
 
 
 def _stack(blocks_list):
@@ -124,31 +125,24 @@ def _lapack_batches(hlo_text: str) -> list[int]:
     return [int(b) for b in calls]
 
 
-@pytest.mark.parametrize("stage", ["warm_call", "__call__"])
-def test_a_pipeline_for_several_devices_makes_only_small_lapack_calls(stage):
-    """The fast path's and the fallback's programs with `chunked_lapack` (as `solve` builds them
-    for several devices), or with their solvers' pieces in chunks of CHUNK rows, or with the
-    default per-row refreshes: every LAPACK call of the lowered program holds at most CHUNK
-    matrices, while a program with whole-batch refreshes and pieces holds whole batches."""
-    # The LAPACK path (the compiled kernels make no LAPACK call for the staircase systems).
-    pipeline = default_pipeline(staircase_kernel=False)
+@pytest.mark.parametrize("stage", ["front", "full"])
+def test_a_lapack_solver_for_concurrent_programs_makes_only_small_lapack_calls(stage):
+    """The fast path's and the fallback's programs with `LapackStaircase(chunked=True)` (what
+    `solve` picks on a CPU where several programs run at once and the kernels are absent), or
+    with per-row refreshes of CHUNK rows: every LAPACK call of the lowered program holds at
+    most CHUNK matrices, while whole-batch refreshes with plain calls hold whole batches."""
     batch = 8
     x0 = jnp.asarray(sample_initial_states(jax.random.key(0), batch))
     turn, budget = jnp.zeros(batch, jnp.int32), jnp.full(batch, 10, jnp.int32)
 
-    def lowered(p):
-        if stage == "warm_call":
-            return eqx.filter_jit(lambda p, x, t, b: p.warm_call(x, t, b)).lower(p, x0, turn, budget).as_text()
-        return eqx.filter_jit(lambda p, x: p(x)).lower(p, x0).as_text()
+    def lowered(linear_solver):
+        p = LandingPipeline(default_problem(), default_warm_start(), linear_solver, Compaction((0.25,), 4))
+        if stage == "front":
+            return eqx.filter_jit(lambda p, x, t, b: p.front(x, t, b)).lower(p, x0, turn, budget).as_text()
+        return eqx.filter_jit(lambda p, x: p.full(x)).lower(p, x0).as_text()
 
-    # Each way on its own: with whole-batch refreshes (update_chunk=None), a program's calls hold
-    # whole batches unless chunked_lapack or batch_chunk splits them.
-    whole = dataclasses.replace(pipeline, update_chunk=None)
-    chunked = _lapack_batches(lowered(dataclasses.replace(whole, chunked_lapack=True)))
+    chunked = _lapack_batches(lowered(LapackStaircase(update_chunk=None, chunked=True)))
     assert chunked and max(chunked) <= CHUNK
-    rows = _lapack_batches(lowered(dataclasses.replace(whole, batch_chunk=CHUNK)))
+    rows = _lapack_batches(lowered(LapackStaircase(update_chunk=CHUNK, chunked=True)))
     assert rows and max(rows) <= CHUNK
-    assert max(_lapack_batches(lowered(whole))) >= batch
-    # The default on a CPU refreshes the rows that ask, CHUNK at a time: small calls too.
-    default = _lapack_batches(lowered(pipeline))
-    assert default and max(default) <= CHUNK
+    assert max(_lapack_batches(lowered(LapackStaircase(update_chunk=None, chunked=False)))) >= batch

@@ -20,10 +20,14 @@ import pytest
 import landing_jax
 from landing_jax import Status
 from landing_jax.cli import main
+from landing_jax.pipeline import LandingProblem
 
 #: The full pipeline (the homotopies from the origin) alone: the fast path through the library
 #: has its own specification (tests/test_warmstart.py).
-OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default", library=None)
+#: The full pipeline (no library: the paper's homotopies from the origin) on the shipped
+#: problem with 20 returned samples per path; tests/test_warmstart.py and the notebooks use it too.
+PROBLEM = LandingProblem(n_times=20)
+OPTIONS = dict(problem=PROBLEM, library=None)
 REFERENCE_ROW = 3  # moderate altitude, t_f* about 14 s
 #: A state of S0 (sample 24 of `sample_initial_states(jax.random.key(2024), 1000)`) with psi0
 #: near -pi. Marching straight to it reaches the extremal that turns +3.32 rad in yaw (cost
@@ -116,7 +120,7 @@ def test_returned_paths_satisfy_the_boundary_conditions_and_value_identities(sol
     ok = np.asarray(solution.success)
     x, lam = np.asarray(solution.x)[ok], np.asarray(solution.lam)[ok]
     t, ctg = np.asarray(solution.t)[ok], np.asarray(solution.cost_to_go)[ok]
-    assert x.shape == (ok.sum(), OPTIONS["n_times"], 12) and np.asarray(solution.u).shape[-1] == 4
+    assert x.shape == (ok.sum(), PROBLEM.n_times, 12) and np.asarray(solution.u).shape[-1] == 4
     np.testing.assert_allclose(x[:, 0], batch[ok], atol=1e-9)
     terminal = x[:, -1][:, [0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11]]
     np.testing.assert_allclose(terminal, 0.0, atol=1e-6)
@@ -129,11 +133,26 @@ def test_returned_paths_satisfy_the_boundary_conditions_and_value_identities(sol
     np.testing.assert_allclose(thrust.sum(-1), np.asarray(solution.u)[ok][..., 0], rtol=1e-10)
 
 
-def test_small_batches_share_compiled_programs_through_power_of_two_buckets():
-    from landing_jax.pipeline import bucket_size
+def test_every_batch_size_runs_through_the_same_compiled_programs(batch, solution):
+    # The cascade pads and splits any batch into the programs' fixed rows, so a process
+    # compiles each stage once whatever its batch sizes (docs/results.md, "Compilation").
+    from landing_jax.pipeline import default_execution, default_warm_start
+    from landing_jax.pipeline._programs import _PROGRAMS
+    from landing_jax.pipeline._solve import Stages
+    from landing_jax.pipeline._stages import LandingPipeline
 
-    assert [bucket_size(b) for b in (1, 2, 3, 4, 5, 64, 65, 256, 300)] == [
-        4, 4, 4, 4, 8, 64, 128, 256, 300]
+    before = set(_PROGRAMS)
+    for rows in (1, 3):  # the module's batch has 4
+        one = landing_jax.solve(batch[:rows], **OPTIONS)
+        np.testing.assert_array_equal(one.status, np.asarray(solution.status)[:rows])
+    assert set(_PROGRAMS) == before
+    # Only `conclude` depends on the returned samples: the search programs serve every n_times.
+    execution = default_execution()
+    pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
+    stages = Stages(pipeline, execution, jnp.float64)
+    other = Stages(eqx.tree_at(lambda p: p.problem, pipeline, LandingProblem(n_times=7)), execution, jnp.float64)
+    assert set(stages.programs) == {"front", "refine", "assess", "conclude", "full"}
+    assert {k for k in stages.programs if stages.programs[k] is not other.programs[k]} == {"conclude"}
 
 
 def test_a_single_state_gives_a_batch_of_one_and_bad_shapes_raise():
@@ -146,7 +165,7 @@ def test_a_single_state_gives_a_batch_of_one_and_bad_shapes_raise():
 def test_cli_solve_writes_the_documented_arrays_in_input_order(tmp_path, batch, solution):
     np.save(tmp_path / "in.npy", batch)
     out = tmp_path / "out.npz"
-    rc = main(["solve", "--x0", str(tmp_path / "in.npy"), "--out", str(out), "--batch-size", "4",
+    rc = main(["solve", "--x0", str(tmp_path / "in.npy"), "--out", str(out),
                "--n-steps", "30", "--n-nodes", "81", "--n-times", "20", "--library", "none",
                "--no-progress"])
     assert rc == 0
@@ -206,13 +225,15 @@ def test_jax_grad_of_the_total_cost_gives_the_initial_costates(batch, solution):
     assert np.all(grad[~ok] == 0.0)
 
 
-def test_concurrent_sub_batches_equal_the_one_program_solve(batch, solution, monkeypatch):
-    # Three sub-batches of two rows (the last padded with NaN rows) run at once in host threads
-    # on one device; rows are independent problems, so each gets the one-program answer.
-    from landing_jax.pipeline import _solve
+def test_concurrent_sub_batches_equal_the_one_program_solve(batch, solution):
+    # The full pipeline's programs of 2 rows, three at once in host threads on one device (the
+    # padding rows are NaN): rows are independent problems, so each gets the one-program answer.
+    import dataclasses
 
-    monkeypatch.setattr(_solve, "MIN_PART_ROWS", 1)
-    parts = landing_jax.solve(batch, workers=3, **OPTIONS)
+    from landing_jax.pipeline import default_execution
+
+    execution = dataclasses.replace(default_execution(), fallback_rows=2, workers=3)
+    parts = landing_jax.solve(batch, execution=execution, **OPTIONS)
     np.testing.assert_array_equal(parts.success, np.asarray(solution.success))
     np.testing.assert_array_equal(parts.status, np.asarray(solution.status))
     for key in ("tf", "cost", "x", "lam"):
@@ -225,7 +246,8 @@ import sys, numpy as np, jax
 jax.config.update("jax_enable_x64", True)
 import landing_jax
 assert len(jax.devices()) == 2, jax.devices()
-sol = landing_jax.solve_sharded(np.load(sys.argv[1]), **eval(sys.argv[3]))
+from landing_jax.pipeline import LandingProblem
+sol = landing_jax.solve_sharded(np.load(sys.argv[1]), problem=LandingProblem(n_times=int(sys.argv[3])), library=None)
 np.savez(sys.argv[2], **{k: np.asarray(getattr(sol, k)) for k in ("success", "status", "tf", "cost", "x", "lam")})
 """
 
@@ -236,7 +258,7 @@ def test_batch_sharded_over_two_devices_equals_the_single_device_solve(batch, so
     np.save(tmp_path / "x0.npy", batch)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     subprocess.run([sys.executable, "-c", SHARDED_SCRIPT, str(tmp_path / "x0.npy"),
-                    str(tmp_path / "out.npz"), repr(OPTIONS)], env=env, check=True, timeout=1200)
+                    str(tmp_path / "out.npz"), str(PROBLEM.n_times)], env=env, check=True, timeout=1200)
     sharded = np.load(tmp_path / "out.npz")
     np.testing.assert_array_equal(sharded["success"], np.asarray(solution.success))
     np.testing.assert_array_equal(sharded["status"], np.asarray(solution.status))
@@ -251,10 +273,13 @@ def test_gradient_in_the_mass_matches_central_differences_of_the_pipeline(batch)
     # the pipeline, and a gradient with respect to its mass goes through the same implicit
     # differentiation as x0's. Differences of re-solved pipelines, with the default Newton
     # tolerance, agree to about 1e-3.
+    import dataclasses
+
     from landing_jax.models import Quadrotor
 
     x0 = jnp.asarray(batch[:2])
-    cost = lambda m: landing_jax.solve(x0, model=Quadrotor(mass=m), **OPTIONS).cost.sum()
+    problem = lambda m: dataclasses.replace(PROBLEM, model=Quadrotor(mass=m))
+    cost = lambda m: landing_jax.solve(x0, problem(m), library=None).cost.sum()
     grad = float(jax.grad(cost)(jnp.asarray(2.0)))
     step = 1e-3
     fd = float(cost(jnp.asarray(2.0 + step)) - cost(jnp.asarray(2.0 - step))) / (2 * step)

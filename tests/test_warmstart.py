@@ -21,10 +21,12 @@ from landing_jax.bvp import residual
 from landing_jax.continuation import WarmMarch
 from landing_jax.models import Quadrotor, sample_initial_states
 from landing_jax.ocp import LandingArgs, PontryaginBVP
+from landing_jax.pipeline import ExtremalCheck, LandingProblem, WarmStart
 from landing_jax.warmstart import default_library, load_library, save_library
 
-#: The full pipeline's options in tests/test_pipeline.py, so that the fallback reuses its program.
-OPTIONS = dict(n_steps=30, n_nodes=81, n_times=20, tf_predictor="default")
+#: The problem of tests/test_pipeline.py, so that the fallback reuses its programs.
+PROBLEM = LandingProblem(n_times=20)
+OPTIONS = dict(problem=PROBLEM)
 
 
 @pytest.fixture(scope="module")
@@ -93,56 +95,52 @@ def test_nearest_with_a_turn_takes_only_the_landings_that_turn_that_way(library)
         np.testing.assert_array_equal(index[b], kind[:3])
 
 
-def test_a_pipeline_that_cannot_alternate_turn_directions_is_refused():
+def test_a_warm_start_that_cannot_alternate_turn_directions_is_refused():
     with pytest.raises(ValueError, match="must be even"):
-        landing_jax.pipeline.default_pipeline(warm_neighbours=1, warm_attempts=3, warm_by_turn=True)
-    landing_jax.pipeline.default_pipeline(warm_neighbours=1, warm_attempts=3, warm_by_turn=False)
+        WarmStart(neighbours=1, attempts=3, by_turn=True)
+    WarmStart(neighbours=1, attempts=3, by_turn=False)
 
 
-def _fake_solution(success, status, cost, turn, candidate):
-    """A LandingSolution of B rows with the given per-row fields and yaw turn, 3 samples."""
-    b = len(success)
-    x = np.zeros((b, 3, 12))
-    x[:, 0, 8] = 0.5
-    x[:, -1, 8] = 0.5 + np.asarray(turn)
-    nan = lambda *shape: np.full((b, *shape), np.nan)
-    return landing_jax.LandingSolution(
-        x0=np.zeros((b, 12)), success=np.asarray(success), status=np.asarray(status, np.int32),
-        tf=np.ones(b), cost=np.asarray(cost, float), t=nan(3), x=x, lam=nan(3, 12), u=nan(3, 4),
-        thrust=nan(3, 4), cost_to_go=nan(3), in_initial_set=np.ones(b, bool), error=np.zeros(b),
-        iterations=np.zeros(b, np.int32), homotopy_steps=np.zeros(b, np.int32),
-        candidate=np.asarray(candidate, np.int32), fast_path=np.asarray(success))
+def _extremals(status, cost, turn, tf):
+    """The cascade's per-row extremal fields (as a dict of NumPy arrays) that its checks read."""
+    return {"status": np.asarray(status, np.int32), "cost": np.asarray(cost, float),
+            "turn": np.asarray(turn, float), "p": np.asarray(tf, float)[:, None],
+            "candidate": np.arange(len(status), dtype=np.int32)}
 
 
-def test_the_second_fast_path_solve_goes_to_rows_that_turn_far_or_failed_the_other_way(library):
-    from landing_jax.pipeline._cascade import other_way_rows
-    pipeline = landing_jax.pipeline.default_pipeline(warm_other_way=2.0)
-    s, fail = Status.SUCCESS, Status.CONTINUATION_FAILED
-    first = _fake_solution(success=[True, True, True, False, False],
-                           status=[s, s, s, fail, Status.INVALID_INPUT],
-                           cost=[1.0, 1.0, 1.0, np.nan, np.nan], turn=[0.3, 2.5, -3.0, np.nan, np.nan],
-                           candidate=[0, 0, 0, -1, -1])
-    x0 = np.asarray(sample_initial_states(jax.random.key(95), 5))
-    rows, turn = other_way_rows(pipeline, x0, first)
-    np.testing.assert_array_equal(rows, [1, 2, 3])  # not the small turn, not the bad input
-    nearest = np.asarray(library.nearest(Quadrotor(), jnp.asarray(x0[3:4]), 1))[0, 0]
-    np.testing.assert_array_equal(turn, [-1, 1, -1 if library.yaw_turn[nearest] >= 0 else 1])
+def test_the_cheapest_extremal_check_solves_again_from_the_yaw_turn_classes_not_yet_tried():
+    from landing_jax.pipeline._cascade import extra_solves
+    from landing_jax.warmstart import TurnClass
+
+    s, fail, bad = Status.SUCCESS, Status.CONTINUATION_FAILED, Status.INVALID_INPUT
+    # Rows: a small turn on time; far left; far right; a small turn 0.3 s later than predicted;
+    # failed; bad input.
+    e = _extremals([s, s, s, s, fail, bad], [1.0] * 4 + [np.nan] * 2, [0.3, 2.5, -3.0, 0.4, np.nan, np.nan],
+                   [10.0, 10.0, 10.0, 10.3, np.nan, np.nan])
+    tf_pred = np.full(6, 10.0)
+    got = dict((c, r.tolist()) for r, c in extra_solves(ExtremalCheck(turn=2.0, tf_margin=0.15), e, tf_pred))
+    assert got == {TurnClass.SMALL: [4], TurnClass.LEFT_FAR: [2, 3, 4], TurnClass.RIGHT_FAR: [1, 3, 4]}
+    # Without the t_f margin the late row is kept as it is; with a larger turn none is far.
+    got = dict((c, r.tolist()) for r, c in extra_solves(ExtremalCheck(turn=2.0, tf_margin=None), e, tf_pred))
+    assert got == {TurnClass.SMALL: [4], TurnClass.LEFT_FAR: [2, 4], TurnClass.RIGHT_FAR: [1, 4]}
+    got = dict((c, r.tolist()) for r, c in extra_solves(ExtremalCheck(turn=3.5, tf_margin=None), e, tf_pred))
+    assert got == {c: [4] for c in (TurnClass.SMALL, TurnClass.LEFT_FAR, TurnClass.RIGHT_FAR)}
 
 
-def test_the_cheaper_verified_of_the_two_fast_path_solves_is_kept():
+def test_the_cheaper_verified_of_two_solves_is_kept():
     from landing_jax.pipeline._cascade import keep_cheaper
+
     s, fail = Status.SUCCESS, Status.CONTINUATION_FAILED
-    first = _fake_solution([True, True, True, False], [s, s, s, fail], [1.0, 2.0, 3.0, np.nan],
-                           [3.0, 3.0, 3.0, np.nan], [0, 0, 0, -1])
-    # Rows 1, 2, 3 solved again (as rows 0, 1, 2 of the second batch; row 3 there is padding):
-    # cheaper, failed, and solved where the first failed.
-    second = _fake_solution([True, False, True, False], [s, fail, s, Status.INVALID_INPUT],
-                            [1.5, np.nan, 4.0, np.nan], [-3.0, np.nan, -3.0, np.nan], [0, -1, 0, -1])
-    kept = keep_cheaper(first, np.array([1, 2, 3]), second, offset=1)
-    np.testing.assert_array_equal(np.asarray(kept.cost), [1.0, 1.5, 3.0, 4.0])
-    np.testing.assert_array_equal(np.asarray(kept.candidate), [0, 1, 0, 1])
-    np.testing.assert_array_equal(np.asarray(kept.success), [True, True, True, True])
-    np.testing.assert_allclose(np.asarray(kept.x[:, -1, 8] - kept.x[:, 0, 8]), [3.0, -3.0, 3.0, -3.0])
+    first = _extremals([s, s, s, fail], [1.0, 2.0, 3.0, np.nan], [3.0] * 3 + [np.nan], [10.0] * 4)
+    # Rows 1, 2, 3 solved again: cheaper, failed, and solved where the first failed.
+    second = _extremals([s, fail, s], [1.5, np.nan, 4.0], [-3.0, np.nan, -3.0], [9.0] * 3)
+    second["candidate"] += 10
+    replaced = keep_cheaper(first, np.array([1, 2, 3]), second)
+    np.testing.assert_array_equal(replaced, [1, 3])
+    np.testing.assert_array_equal(first["cost"], [1.0, 1.5, 3.0, 4.0])
+    np.testing.assert_array_equal(first["candidate"], [0, 10, 2, 12])
+    np.testing.assert_array_equal(first["status"], [s] * 4)
+    np.testing.assert_array_equal(first["turn"], [3.0, -3.0, 3.0, -3.0])
 
 
 def _two_warm_starts(library):
@@ -240,8 +238,8 @@ def test_rows_the_fast_path_fails_are_solved_by_the_full_pipeline(states):
     # A warm march allowed one tiny step cannot reach any x0, so every row must come from the
     # fallback, equal to the full pipeline's own solve.
     never = WarmMarch(first_step=1e-3, max_trials=1)
-    sol = landing_jax.solve(states, warm_control=never, **OPTIONS)
-    full = landing_jax.solve(states, library=None, **OPTIONS)
+    sol = landing_jax.solve(states, PROBLEM, WarmStart(march=never))
+    full = landing_jax.solve(states, PROBLEM, library=None)
     assert not np.asarray(sol.fast_path).any()
     np.testing.assert_array_equal(np.asarray(sol.status), np.asarray(full.status))
     np.testing.assert_allclose(np.asarray(sol.cost), np.asarray(full.cost), rtol=1e-12)
@@ -253,7 +251,8 @@ import sys, numpy as np, jax
 jax.config.update("jax_enable_x64", True)
 import landing_jax
 assert len(jax.devices()) == 2, jax.devices()
-sol = landing_jax.solve(np.load(sys.argv[1]), **eval(sys.argv[3]))
+from landing_jax.pipeline import LandingProblem
+sol = landing_jax.solve(np.load(sys.argv[1]), LandingProblem(n_times=int(sys.argv[3])))
 np.savez(sys.argv[2], **{k: np.asarray(getattr(sol, k)) for k in ("success", "status", "cost", "x", "fast_path")})
 """
 
@@ -264,7 +263,7 @@ def test_the_cascade_sharded_over_two_devices_equals_the_single_device_solve(sta
     np.save(tmp_path / "x0.npy", states)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     subprocess.run([sys.executable, "-c", SHARDED_SCRIPT, str(tmp_path / "x0.npy"),
-                    str(tmp_path / "out.npz"), repr(OPTIONS)], env=env, check=True, timeout=1500)
+                    str(tmp_path / "out.npz"), str(PROBLEM.n_times)], env=env, check=True, timeout=1500)
     sharded = np.load(tmp_path / "out.npz")
     single = landing_jax.solve(states, **OPTIONS)
     for key in ("success", "status", "fast_path"):
@@ -275,24 +274,26 @@ def test_the_cascade_sharded_over_two_devices_equals_the_single_device_solve(sta
 
 
 def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
-    # The cascade runs the fast path as three programs and compiles `warm_refine` only for a
-    # batch with a row above tol; elsewhere `pad_candidates` stands in for it, which is exact
-    # only if `warm_refine` leaves every other row as `pad_candidates` does.
-    from landing_jax.pipeline import default_pipeline
-    from landing_jax.pipeline._cascade import _run
-    from landing_jax.pipeline._pipeline import pad_candidates
+    # The fast path runs `refine` only for a batch with a row above tol; elsewhere
+    # `pad_candidates` stands in for it, which is exact only if `refine` leaves every other
+    # row as `pad_candidates` does. `solve`'s own programs (of `execution.rows` rows).
+    from landing_jax.pipeline import default_execution, default_warm_start
+    from landing_jax.pipeline._solve import Stages, _pad_candidates_np
+    from landing_jax.pipeline._stages import LandingPipeline
 
-    pipeline = default_pipeline(**OPTIONS)
-    x0 = jnp.asarray(states)
-    turn = jnp.zeros(4, jnp.int32)
-    budget = jnp.full(4, pipeline.warm_control.full_budget(pipeline.warm_attempts), jnp.int32)
-    front = _run(pipeline.warm_front, x0, turn, budget)
-    assert front.tau.shape[1] == OPTIONS["n_nodes"]
+    execution = default_execution()
+    pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
+    stages = Stages(pipeline, execution, jnp.float64)
+    rows, n = execution.rows, PROBLEM.n_nodes
+    x0 = np.concatenate([states, np.full((rows - len(states), 12), np.nan)])
+    front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
+                                     np.full(rows, stages.full_budget, np.int32))
+    assert front.tau.shape[1] == n
     # Row 0 as if its error estimate were above tol: the finer solve re-solves it.
     front = dataclasses.replace(front, status=front.status.at[0].set(Status.TOLERANCE_NOT_MET))
-    refined, padded = _run(pipeline.warm_refine, front), _run(pad_candidates, front)
-    assert refined.tau.shape == padded.tau.shape == (4, 2 * OPTIONS["n_nodes"] - 1)
+    refined, padded = stages.programs["refine"](stages.search, front), _pad_candidates_np(front)
+    assert refined.tau.shape == padded.tau.shape == (rows, 2 * n - 1)
     for a, b in zip(jax.tree.leaves(refined), jax.tree.leaves(padded)):
         np.testing.assert_array_equal(np.asarray(a)[1:], np.asarray(b)[1:])
     assert refined.status[0] == Status.SUCCESS
-    assert np.unique(np.asarray(refined.tau[0])).size == 2 * OPTIONS["n_nodes"] - 1
+    assert np.unique(np.asarray(refined.tau[0])).size == 2 * n - 1

@@ -132,8 +132,8 @@ class ExtremalCheck(eqx.Module):
       extremal that pays is a short one, and the long ones set the pace of the batch.
     """
 
-    turn: float | None = eqx.field(static=True, default=1.0)
-    tf_margin: float | None = eqx.field(static=True, default=None)
+    turn: float | None = eqx.field(static=True, default=2.0)
+    tf_margin: float | None = eqx.field(static=True, default=0.15)
     trials: int = eqx.field(static=True, default=16)
 
 

@@ -48,9 +48,12 @@ def _shard(fn, mesh):
     spec = jax.sharding.PartitionSpec("batch")
 
     def sharded(pipeline, *arrays):
+        # Only arrays enter shard_map (the pipeline holds functions too: the MLP's activation);
         # check_vma=False: every device's rows are independent problems; nothing is shared.
-        return jax.shard_map(lambda p, *a: fn(p, *a), mesh=mesh, in_specs=(jax.sharding.PartitionSpec(),) +
-                             (spec,) * len(arrays), out_specs=spec, check_vma=False)(pipeline, *arrays)
+        dynamic, static = eqx.partition(pipeline, eqx.is_array)
+        body = lambda d, *a: fn(eqx.combine(d, static), *a)
+        return jax.shard_map(body, mesh=mesh, in_specs=(jax.sharding.PartitionSpec(),) + (spec,) * len(arrays),
+                             out_specs=spec, check_vma=False)(dynamic, *arrays)
 
     return sharded
 
@@ -69,6 +72,9 @@ class Stages:
 
     def __init__(self, pipeline: LandingPipeline, execution: Execution, dtype):
         self.pipeline = pipeline
+        # The stages before `conclude` do not look at the returned samples: one program of
+        # theirs serves every `n_times` (a user's most common change).
+        self.search = eqx.tree_at(lambda p: p.problem, pipeline, dataclasses.replace(pipeline.problem, n_times=2))
         d = execution.devices
         rows, fallback = execution.rows * d, execution.fallback_rows * d
         n_nodes, k = pipeline.problem.n_nodes, pipeline.warm.neighbours
@@ -85,14 +91,15 @@ class Stages:
                         turn=shape(rows), error=shape(rows), iterations=idx, homotopy_steps=idx, candidate=idx,
                         fast=shape(rows, dt=bool))
         mesh, cache = execution.mesh, execution.cache
-        make = lambda name, fn, args, result: program(name, _shard(fn, mesh), (pipeline,) + args, result, cache)
+        make = lambda name, fn, args, result, p=self.search: program(name, _shard(fn, mesh), (p,) + args, result,
+                                                                      cache)
         self.programs = {}
         if pipeline.warm.library is not None:
             self.programs["front"] = make("front", lambda p, x, t, b: p.front(x, t, b), (x0, idx, idx),
                                           fields_of(Candidates))
             self.programs["assess"] = make("assess", lambda p, c: p.assess(c), (cand(m),), fields_of(Extremals))
         self.programs["conclude"] = make("conclude", lambda p, x, e: p.conclude(x, e), (x0, ext),
-                                         fields_of(LandingSolution))
+                                         fields_of(LandingSolution), pipeline)
         if pipeline.warm.library is not None:
             self.programs["refine"] = make("refine", lambda p, c: p.refine(c), (cand(n_nodes),), fields_of(Candidates))
         self.programs["full"] = make("full", lambda p, x: p.full(x), (shape(fallback, 12),), fields_of(Extremals))
@@ -105,15 +112,15 @@ class Stages:
     def warm(self, x0, turn, budget) -> Extremals:
         from .._status import Status
 
-        c = self.programs["front"](self.pipeline, x0, turn, budget)
+        c = self.programs["front"](self.search, x0, turn, budget)
         if self.pipeline.warm.refine_fraction > 0 and np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET):
-            c = self.programs["refine"](self.pipeline, c)
+            c = self.programs["refine"](self.search, c)
         else:  # the same result as `refine` where no row needs it, without its program
             c = _pad_candidates_np(c)
-        return self.programs["assess"](self.pipeline, c)
+        return self.programs["assess"](self.search, c)
 
     def full(self, x0) -> Extremals:
-        return self.programs["full"](self.pipeline, x0)
+        return self.programs["full"](self.search, x0)
 
     def conclude(self, x0, e) -> LandingSolution:
         return self.programs["conclude"](self.pipeline, x0, e)

@@ -37,11 +37,11 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from landing_jax.pipeline._pipeline import _resolve_pipeline  # noqa: E402
+from landing_jax.pipeline._sharding import batch_mesh  # noqa: E402
 
 from landing_jax._concurrent import map_concurrently  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
-from landing_jax.pipeline._pipeline import _resolve_pipeline  # noqa: E402
-from landing_jax.pipeline._sharding import batch_mesh  # noqa: E402
 from landing_jax.pipeline._solve import solve_parts  # noqa: E402
 
 

@@ -33,13 +33,13 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 from bench_solver import parse_batch_chunk  # noqa: E402
+from landing_jax.pipeline._sharding import batch_mesh  # noqa: E402
 
 from landing_jax import status_messages  # noqa: E402
 from landing_jax.continuation import WarmMarch  # noqa: E402
 from landing_jax.models import sample_initial_states  # noqa: E402
 from landing_jax.pipeline import default_pipeline  # noqa: E402
 from landing_jax.pipeline._cascade import _stage, keep_cheaper, second_solve  # noqa: E402
-from landing_jax.pipeline._sharding import batch_mesh  # noqa: E402
 
 
 def main(argv=None):
