@@ -23,10 +23,10 @@ import sys
 import time
 from pathlib import Path
 
-from landing_jax.cli import _use_host_devices
+from landing_jax.experimental import host_devices_from_environment
 
 # As the CLI does: LANDING_JAX_HOST_DEVICES=D host devices (default one).
-_use_host_devices()
+host_devices_from_environment()
 
 import jax  # noqa: E402
 
@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 
 import landing_jax  # noqa: E402
 from landing_jax.baselines.scipy_quadrotor import space_marching  # noqa: E402
-from landing_jax.cli import _configured, _rotated_yaw  # noqa: E402
+from landing_jax.experimental import configured, parse_rotated_yaw  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
 from landing_jax.pipeline import default_execution  # noqa: E402
 
@@ -67,9 +67,9 @@ def main(argv=None):
     if args.library is not None:
         options["library"] = None if args.library == "none" else args.library
     if args.rotated_yaw is not None:
-        options["rotated_yaw"] = _rotated_yaw(args.rotated_yaw)
-    configured = _configured(**options)
-    problem, warm = configured["problem"], configured["warm_start"]
+        options["rotated_yaw"] = parse_rotated_yaw(args.rotated_yaw)
+    configured_ = configured(**options)
+    problem, warm = configured_["problem"], configured_["warm_start"]
     execution = default_execution()
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, problem, warm).tf)

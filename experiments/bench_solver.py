@@ -26,9 +26,9 @@ import sys
 import time
 from pathlib import Path
 
-from landing_jax.cli import _use_host_devices
+from landing_jax.experimental import host_devices_from_environment
 
-_use_host_devices()  # before JAX starts its backends
+host_devices_from_environment()  # before JAX starts its backends
 
 import equinox as eqx  # noqa: E402
 import jax  # noqa: E402

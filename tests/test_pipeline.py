@@ -20,7 +20,7 @@ import pytest
 import landing_jax
 from landing_jax import Status
 from landing_jax.cli import main
-from landing_jax.pipeline import LandingProblem
+from landing_jax.pipeline import ExtremalCheck, LandingProblem
 
 #: The full pipeline (the homotopies from the origin) alone: the fast path through the library
 #: has its own specification (tests/test_warmstart.py).
@@ -146,13 +146,16 @@ def test_every_batch_size_runs_through_the_same_compiled_programs(batch, solutio
         one = landing_jax.solve(batch[:rows], **OPTIONS)
         np.testing.assert_array_equal(one.status, np.asarray(solution.status)[:rows])
     assert set(_PROGRAMS) == before
-    # Only `conclude` depends on the returned samples: the search programs serve every n_times.
+    # Only `conclude` depends on the returned samples, and no program on the cheapest-extremal
+    # check (the host's cascade reads it): one compiled program serves every value of them.
     execution = default_execution()
     pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
     stages = Stages(pipeline, execution, jnp.float64)
     other = Stages(eqx.tree_at(lambda p: p.problem, pipeline, LandingProblem(n_times=7)), execution, jnp.float64)
     assert set(stages.programs) == {"front", "refine", "assess", "conclude", "full"}
     assert {k for k in stages.programs if stages.programs[k] is not other.programs[k]} == {"conclude"}
+    checked = eqx.tree_at(lambda p: p.warm.check, pipeline, ExtremalCheck(turn=0.5, tf_margin=None))
+    assert all(p is stages.programs[k] for k, p in Stages(checked, execution, jnp.float64).programs.items())
 
 
 def test_a_single_state_gives_a_batch_of_one_and_bad_shapes_raise():
@@ -246,7 +249,7 @@ import sys, numpy as np, jax
 jax.config.update("jax_enable_x64", True)
 import landing_jax
 assert len(jax.devices()) == 2, jax.devices()
-from landing_jax.pipeline import LandingProblem
+from landing_jax.pipeline import ExtremalCheck, LandingProblem
 sol = landing_jax.solve_sharded(np.load(sys.argv[1]), problem=LandingProblem(n_times=int(sys.argv[3])), library=None)
 np.savez(sys.argv[2], **{k: np.asarray(getattr(sol, k)) for k in ("success", "status", "tf", "cost", "x", "lam")})
 """

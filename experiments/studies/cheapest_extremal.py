@@ -61,7 +61,7 @@ def summary(sol, check, prefix):
 
 def sent_on(data) -> float:
     """The share of rows the shipped check solves again, from the first solve's extremals."""
-    from landing_jax.pipeline._cascade import extra_solves
+    from landing_jax.experimental import extra_solves
 
     e = {"status": data["first_status"], "turn": data["first_turn"], "p": data["first_tf"][:, None]}
     tf_pred = np.asarray(default_problem().tf_predictor(np.nan_to_num(data["x0"])))

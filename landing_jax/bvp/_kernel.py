@@ -20,8 +20,10 @@ library, which a process cannot unload (and dlopen hands back for the same path 
 rebuild), and it holds the library's own hash, so a library and a record that part ways are
 caught. In a source tree with a compiler (an editable install) a library that fails the record
 is rebuilt at first use (one compilation, several seconds, once however many processes start
-at the same time); otherwise, and whenever loading fails, `staircase_kernel="auto"` falls back
-to the jnp/LAPACK path with one warning per process, and `staircase_kernel=True` raises.
+at the same time); otherwise, and whenever loading fails, the machine's default solver
+(`default_staircase`, `default_kernel("auto")`) falls back to the jnp/LAPACK path
+(`LapackStaircase`) with one warning per process, and asking for the kernels
+(`default_kernel(True)`, the flag `staircase_kernel=True` of the solvers) raises.
 """
 
 import contextlib

@@ -8,8 +8,8 @@ A call of a few matrices is not split, runs inline and never waits. So under `vm
 functions make the call a `lax.scan` over sub-batches of `CHUNK` matrices (the remainder in one
 last call), which is safe on any number of host devices. On one device the whole-batch call is
 faster (the pieces run on both cores), so the solvers use these only when asked
-(`CollocationSolver(chunked_lapack=True)`, which `landing_jax.solve` sets for several CPU
-devices).
+(`LapackStaircase(chunked=True)`, which `landing_jax.solve` picks on a CPU where several
+programs run at once, `landing_jax.pipeline._execution.for_concurrency`).
 
 Unbatched, they are the `lax.linalg` calls themselves. They are for forward solves only:
 `custom_vmap` functions have no transpose rule, so code that JAX differentiates (the implicit

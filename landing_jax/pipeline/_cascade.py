@@ -98,7 +98,7 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray) -> 
     """The fast path's extremals of x0 (B, 12): `stages.warm(chunk, turn, budget)` on every row,
     then the extra solves of the cheapest-extremal check, each row keeping the cheapest
     verified extremal found."""
-    size, workers = execution.rows, execution.workers
+    size, workers = stages.rows, execution.workers
     every = np.zeros(x0.shape[0], np.int32)
     e = run_chunks(stages.warm, x0, size, workers, every, np.full(x0.shape[0], stages.full_budget, np.int32))
     if check is None:
@@ -115,10 +115,10 @@ def cascade(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray, fast:
     """The extremals of x0 (B, 12) as a dict of NumPy arrays (the fields of `Extremals`): the
     fast path where `fast`, then the full pipeline on the rows it failed (all rows otherwise)."""
     if not fast:
-        return run_chunks(stages.full, x0, execution.fallback_rows, execution.workers)
+        return run_chunks(stages.full, x0, stages.fallback_rows, execution.workers)
     e = fast_path(stages, x0, execution, check, tf_pred)
     redo = np.flatnonzero((e["status"] != Status.SUCCESS) & ~np.isin(e["status"], BAD_INPUT))
     if redo.size:
-        slow = run_chunks(stages.full, x0[redo], execution.fallback_rows, execution.workers)
+        slow = run_chunks(stages.full, x0[redo], stages.fallback_rows, execution.workers)
         keep_cheaper(e, redo, slow)
     return e

@@ -32,6 +32,7 @@ import pickle
 import queue
 import re
 import threading
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -150,6 +151,7 @@ class Program:
         self._lock = threading.Lock()
         self._compiled = None
         self.source = None  # "compiled" or "cache" once compiled
+        self.seconds = 0.0  # spent compiling or loading it
 
     @functools.cached_property
     def key(self) -> str:
@@ -181,9 +183,11 @@ class Program:
         with self._lock:
             if self._compiled is None:
                 path = self._path()
+                t0 = time.perf_counter()
                 compiled = self._load(path) if path is not None and path.exists() else None
                 if compiled is not None:
                     self._compiled, self.source = compiled, "cache"
+                    self.seconds = time.perf_counter() - t0
             return self._compiled is not None
 
     def compile(self) -> "Program":
@@ -193,11 +197,13 @@ class Program:
             return self
         with self._lock:
             if self._compiled is None:
+                t0 = time.perf_counter()
                 compiled = jax.jit(self._flat).lower(*self._avals).compile()
                 path = self._path()
                 if path is not None:
                     self._store(path, compiled)
                 self._compiled, self.source = compiled, "compiled"
+                self.seconds = time.perf_counter() - t0
         return self
 
     def _load(self, path: Path):
@@ -253,6 +259,13 @@ def _warn_once(message: str) -> None:
 #: the same as an earlier one's reuses its executables, whatever its arrays and floats.
 _PROGRAMS: dict[str, Program] = {}
 _REGISTRY_LOCK = threading.Lock()
+
+
+def programs_made() -> list[dict]:
+    """This process's programs: name, where each came from ("compiled", "cache", or None
+    where not made yet) and the seconds it took (what the benchmarks report)."""
+    with _REGISTRY_LOCK:
+        return [{"name": p.name, "source": p.source, "seconds": p.seconds} for p in _PROGRAMS.values()]
 
 
 def program(name: str, fn: Callable, args: tuple, result: Callable = tuple, cache: Path | None | str = "default"):

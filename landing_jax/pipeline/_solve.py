@@ -72,11 +72,15 @@ class Stages:
 
     def __init__(self, pipeline: LandingPipeline, execution: Execution, dtype):
         self.pipeline = pipeline
-        # The stages before `conclude` do not look at the returned samples: one program of
-        # theirs serves every `n_times` (a user's most common change).
-        self.search = eqx.tree_at(lambda p: p.problem, pipeline, dataclasses.replace(pipeline.problem, n_times=2))
+        # What the programs do not read stays out of their identity, so that one compiled
+        # program serves every value of it: the cheapest-extremal check (the host's cascade
+        # reads it), and, but for `conclude`, the returned samples (a user's most common change).
+        unchecked = eqx.tree_at(lambda p: p.warm.check, pipeline, None, is_leaf=lambda x: x is None)
+        self.concluding = unchecked
+        self.search = eqx.tree_at(lambda p: p.problem, unchecked, dataclasses.replace(pipeline.problem, n_times=2))
         d = execution.devices
         rows, fallback = execution.rows * d, execution.fallback_rows * d
+        self.rows, self.fallback_rows = rows, fallback  # every device's rows, in each call
         n_nodes, k = pipeline.problem.n_nodes, pipeline.warm.neighbours
         shape = lambda *s, dt=dtype: jax.ShapeDtypeStruct(s, jnp.dtype(dt))
         x0, idx = shape(rows, 12), shape(rows, dt=jnp.int32)
@@ -99,7 +103,7 @@ class Stages:
                                           fields_of(Candidates))
             self.programs["assess"] = make("assess", lambda p, c: p.assess(c), (cand(m),), fields_of(Extremals))
         self.programs["conclude"] = make("conclude", lambda p, x, e: p.conclude(x, e), (x0, ext),
-                                         fields_of(LandingSolution), pipeline)
+                                         fields_of(LandingSolution), self.concluding)
         if pipeline.warm.library is not None:
             self.programs["refine"] = make("refine", lambda p, c: p.refine(c), (cand(n_nodes),), fields_of(Candidates))
         self.programs["full"] = make("full", lambda p, x: p.full(x), (shape(fallback, 12),), fields_of(Extremals))
@@ -123,7 +127,7 @@ class Stages:
         return self.programs["full"](self.search, x0)
 
     def conclude(self, x0, e) -> LandingSolution:
-        return self.programs["conclude"](self.pipeline, x0, e)
+        return self.programs["conclude"](self.concluding, x0, e)
 
 
 def _resolve(problem, warm_start, execution, library):
@@ -157,7 +161,7 @@ def _conclude_all(stages: Stages, execution: Execution, x0, e: dict, traced: boo
     starts = range(0, x0.shape[0], size)
     ext = lambda s: Extremals(**{k: v[s : s + size] for k, v in e.items()})
     if traced:
-        parts = [_conclude_traced(stages.pipeline, x0[s : s + size], ext(s)) for s in starts]
+        parts = [_conclude_traced(stages.concluding, x0[s : s + size], ext(s)) for s in starts]
     else:
         parts = map_concurrently(lambda s: stages.conclude(x0[s : s + size], ext(s)), starts, execution.workers)
     return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)

@@ -1,0 +1,131 @@
+"""Compiled programs made once per machine: a program compiled in one process is loaded, not
+compiled, by the next; a corrupt or stale cache entry is compiled again with one warning; the
+cache folder follows LANDING_JAX_CACHE_DIR, and "" turns it off; floats are arguments, not part
+of a program's identity. (Small stand-in programs: the pipeline's own take minutes to compile.)"""
+
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from landing_jax.pipeline import CacheWarning, cache_dir
+from landing_jax.pipeline._programs import Program, program
+
+
+class Scale(eqx.Module):
+    factor: float
+    power: int = eqx.field(static=True, default=2)
+
+
+def _fn(m: Scale, x):
+    return (m.factor * x**m.power,)
+
+
+def _program(tmp_path, factor=3.0, power=2, name="scale"):
+    return Program(name, _fn, (Scale(factor, power), np.zeros(5)), cache=tmp_path)
+
+
+def test_the_cache_folder_follows_the_environment():
+    assert cache_dir({"LANDING_JAX_CACHE_DIR": "/some/where"}) == Path("/some/where")
+    assert cache_dir({"LANDING_JAX_CACHE_DIR": ""}) is None
+    assert cache_dir({"XDG_CACHE_HOME": "/xdg"}) == Path("/xdg/landing_jax")
+    assert cache_dir({}) == Path.home() / ".cache" / "landing_jax"
+
+
+def test_a_program_is_compiled_once_then_loaded_from_the_cache(tmp_path):
+    first = _program(tmp_path)
+    (out,) = first(Scale(3.0), np.arange(5.0))
+    np.testing.assert_array_equal(out, 3.0 * np.arange(5.0) ** 2)
+    assert first.source == "compiled"
+    assert len(list((tmp_path / "programs").glob("scale-*.bin"))) == 1
+    again = _program(tmp_path)
+    (out,) = again(Scale(3.0), np.arange(5.0))
+    assert again.source == "cache"
+    np.testing.assert_array_equal(out, 3.0 * np.arange(5.0) ** 2)
+
+
+def test_floats_are_arguments_and_static_fields_are_identity(tmp_path):
+    base = _program(tmp_path)
+    assert _program(tmp_path, factor=5.0).key == base.key  # another float: the same program
+    (out,) = base(Scale(5.0), np.ones(5))
+    np.testing.assert_array_equal(out, 5.0 * np.ones(5))
+    assert _program(tmp_path, power=3).key != base.key  # another static value: another program
+    assert Program("scale", _fn, (Scale(3.0), np.zeros(6)), cache=tmp_path).key != base.key  # another shape
+    # One Program per key in a process, whatever the float.
+    assert program("scale", _fn, (Scale(1.0), np.zeros(5)), cache=tmp_path) is program(
+        "scale", _fn, (Scale(2.0), np.zeros(5)), cache=tmp_path)
+
+
+def test_arguments_of_another_structure_are_refused(tmp_path):
+    prog = _program(tmp_path)
+    with pytest.raises(ValueError, match="another structure"):
+        prog(Scale(3.0, power=3), np.zeros(5))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty"])
+def test_a_corrupt_cache_entry_is_compiled_again_with_one_warning(tmp_path, damage):
+    _program(tmp_path, name=f"bad_{damage}").compile()
+    (entry,) = (tmp_path / "programs").glob(f"bad_{damage}-*.bin")
+    data = entry.read_bytes()
+    entry.write_bytes({"truncated": data[: len(data) // 2], "garbage": b"not a program" * 10, "empty": b""}[damage])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        prog = _program(tmp_path, name=f"bad_{damage}")
+        (out,) = prog(Scale(2.0), np.ones(5))
+    assert prog.source == "compiled"
+    np.testing.assert_array_equal(out, 2.0 * np.ones(5))
+    mine = [w for w in caught if issubclass(w.category, CacheWarning)]
+    assert len(mine) == 1 and "ignoring the cached program" in str(mine[0].message)
+    # The entry was written again, whole: the next process loads it.
+    assert _program(tmp_path, name=f"bad_{damage}").load()
+
+
+def test_an_unwritable_cache_only_warns(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where the cache folder would be")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        (out,) = Program("unwritable", _fn, (Scale(3.0), np.zeros(5)), cache=blocker)(Scale(3.0), np.ones(5))
+    np.testing.assert_array_equal(out, 3.0 * np.ones(5))
+    assert any(issubclass(w.category, CacheWarning) and "could not store" in str(w.message) for w in caught)
+
+
+_FRESH = textwrap.dedent("""
+    import sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    sys.path.insert(0, sys.argv[1])
+    from pathlib import Path
+    from test_programs import Scale, _program
+    prog = _program(Path(sys.argv[2]))
+    print(prog.source if prog.load() else "not cached", float(prog(Scale(3.0), np.arange(5.0))[0].sum()))
+""")
+
+
+def test_a_fresh_process_loads_what_another_compiled(tmp_path):
+    tests = str(Path(__file__).resolve().parent)
+    env = dict(os.environ)
+    outputs = []
+    for _ in range(2):
+        run = subprocess.run([sys.executable, "-c", _FRESH, tests, str(tmp_path)], env=env, capture_output=True,
+                             text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        outputs.append(run.stdout.split())
+    assert outputs[0][0] == "not" and outputs[1][0] == "cache"
+    assert outputs[0][-1] == outputs[1][-1]
+
+
+def test_a_program_without_a_cache_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    prog = Program("nocache", _fn, (Scale(3.0), np.zeros(5)), cache=None)
+    (out,) = prog(Scale(3.0), jnp.ones(5))
+    np.testing.assert_array_equal(out, 3.0 * np.ones(5))
+    assert list(tmp_path.iterdir()) == []
