@@ -20,7 +20,7 @@ import pytest
 import landing_jax
 from landing_jax import Status
 from landing_jax.cli import main
-from landing_jax.pipeline import ExtremalCheck, LandingProblem
+from landing_jax.pipeline import ExtremalCheck, LandingProblem, WarmStart
 
 #: The full pipeline (the homotopies from the origin) alone: the fast path through the library
 #: has its own specification (tests/test_warmstart.py).
@@ -134,6 +134,8 @@ def test_returned_paths_satisfy_the_boundary_conditions_and_value_identities(sol
 
 
 def test_every_batch_size_runs_through_the_same_compiled_programs(batch, solution):
+    import dataclasses
+
     # The cascade pads and splits any batch into the programs' fixed rows, so a process
     # compiles each stage once whatever its batch sizes (docs/results.md, "Compilation").
     from landing_jax.pipeline import default_execution, default_warm_start
@@ -156,6 +158,9 @@ def test_every_batch_size_runs_through_the_same_compiled_programs(batch, solutio
     assert {k for k in stages.programs if stages.programs[k] is not other.programs[k]} == {"conclude"}
     checked = eqx.tree_at(lambda p: p.warm.check, pipeline, ExtremalCheck(turn=0.5, tf_margin=None))
     assert all(p is stages.programs[k] for k, p in Stages(checked, execution, jnp.float64).programs.items())
+    # Nor does `conclude` read the warm start or the homotopies: the full pipeline shares it.
+    full = Stages(dataclasses.replace(pipeline, warm=WarmStart(library=None)), execution, jnp.float64)
+    assert full.programs["conclude"] is stages.programs["conclude"]
 
 
 def test_a_single_state_gives_a_batch_of_one_and_bad_shapes_raise():
@@ -249,7 +254,7 @@ import sys, numpy as np, jax
 jax.config.update("jax_enable_x64", True)
 import landing_jax
 assert len(jax.devices()) == 2, jax.devices()
-from landing_jax.pipeline import ExtremalCheck, LandingProblem
+from landing_jax.pipeline import ExtremalCheck, LandingProblem, WarmStart
 sol = landing_jax.solve_sharded(np.load(sys.argv[1]), problem=LandingProblem(n_times=int(sys.argv[3])), library=None)
 np.savez(sys.argv[2], **{k: np.asarray(getattr(sol, k)) for k in ("success", "status", "tf", "cost", "x", "lam")})
 """

@@ -1,7 +1,8 @@
 """Compiled programs made once per machine: a program compiled in one process is loaded, not
-compiled, by the next; a corrupt or stale cache entry is compiled again with one warning; the
-cache folder follows LANDING_JAX_CACHE_DIR, and "" turns it off; floats are arguments, not part
-of a program's identity. (Small stand-in programs: the pipeline's own take minutes to compile.)"""
+compiled, by the next, also where the user runs JAX's own persistent cache; a corrupt or stale
+cache entry is compiled again with one warning; the cache folder follows LANDING_JAX_CACHE_DIR,
+and "" turns it off; floats are arguments, not part of a program's identity. (Small stand-in
+programs: the pipeline's own take minutes to compile.)"""
 
 import os
 import subprocess
@@ -129,3 +130,58 @@ def test_a_program_without_a_cache_writes_nothing(tmp_path, monkeypatch):
     (out,) = prog(Scale(3.0), jnp.ones(5))
     np.testing.assert_array_equal(out, 3.0 * np.ones(5))
     assert list(tmp_path.iterdir()) == []
+
+
+_WITH_JAX_CACHE = textwrap.dedent("""
+    import contextlib, sys, warnings
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    if sys.argv[2]:  # the user's own persistent cache, every program kept
+        jax.config.update("jax_compilation_cache_dir", sys.argv[2])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    import numpy as np
+    import jax.numpy as jnp
+    from pathlib import Path
+    from landing_jax.pipeline import _programs
+    if sys.argv[3] == "unsafe":  # as before the fix: JAX's cache serves the library's compile
+        _programs._without_jax_cache = contextlib.nullcontext
+
+    def fn(a, x):  # a few fusions, a loop and a LAPACK call
+        y = jnp.where(x > a, jnp.sin(x), jnp.cos(x)[::-1])
+        z = jax.lax.fori_loop(0, 5, lambda i, v: v + jnp.max(jnp.abs(v), axis=-1, keepdims=True) * 0.1, y)
+        return (jnp.sum(z > 0.2, axis=0), jnp.linalg.solve(jnp.eye(3) + z[:3, :3] ** 2, z[:3, 0]))
+
+    prog = _programs.Program("fusions", fn, (0.5, np.zeros((6, 6))), cache=Path(sys.argv[1]))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = prog(0.5, np.arange(36.0).reshape(6, 6) / 36)
+    warned = any(issubclass(w.category, _programs.CacheWarning) for w in caught)
+    print(prog.source, "warned" if warned else "quiet", float(np.asarray(out[1]).sum()))
+""")
+
+
+def _run_fusions(cache, jax_cache, mode="safe"):
+    run = subprocess.run([sys.executable, "-c", _WITH_JAX_CACHE, str(cache), str(jax_cache), mode],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return run.stdout.split()
+
+
+@pytest.mark.parametrize("mode", ["safe", "unsafe"])
+def test_a_program_compiled_under_the_users_jax_cache_loads_and_runs_in_the_next_process(tmp_path, mode):
+    # The second process finds the program in JAX's own cache (the first put it there, as the
+    # library did before). An executable JAX loads from there serializes into an entry that
+    # lacks functions when run (jaxlib 0.10), so the library compiles with JAX's cache off
+    # ("safe"); an entry made otherwise ("unsafe") is caught when it runs, compiled again with
+    # one warning, and the answer is unchanged.
+    jax_cache, first, second = tmp_path / "jax", tmp_path / "first", tmp_path / "second"
+    reference = _run_fusions(first, jax_cache, "unsafe")
+    assert reference[:2] == ["compiled", "quiet"]
+    assert _run_fusions(second, jax_cache, mode)[:2] == ["compiled", "quiet"]
+    again = _run_fusions(second, "")
+    if mode == "safe":
+        assert again[:2] == ["cache", "quiet"]
+    else:
+        assert again[:2] == ["compiled", "warned"]
+        assert _run_fusions(second, "")[:2] == ["cache", "quiet"]  # the entry was replaced
+    assert again[2] == reference[2]

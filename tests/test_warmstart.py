@@ -297,3 +297,25 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
         np.testing.assert_array_equal(np.asarray(a)[1:], np.asarray(b)[1:])
     assert refined.status[0] == Status.SUCCESS
     assert np.unique(np.asarray(refined.tau[0])).size == 2 * n - 1
+
+
+def test_transformations_of_solve_take_the_fast_path_and_give_its_answers(states):
+    # jit, vmap and grad run the same cascade on the concrete values (a host callback), so the
+    # primal values are those of a plain call, fast path included; the gradient of each row's
+    # optimal cost is its lambda(0) (PMP), and bad rows get zero gradient.
+    plain = landing_jax.solve(states, **OPTIONS)
+    jitted = jax.jit(lambda x: landing_jax.solve(x, **OPTIONS))(jnp.asarray(states))
+    for key in ("status", "fast_path"):
+        np.testing.assert_array_equal(np.asarray(getattr(jitted, key)), np.asarray(getattr(plain, key)))
+    for key in ("cost", "tf", "x", "lam"):
+        np.testing.assert_allclose(np.asarray(getattr(jitted, key)), np.asarray(getattr(plain, key)), rtol=1e-12,
+                                   atol=1e-12, equal_nan=True)
+    mapped = jax.vmap(lambda x: landing_jax.solve(x, **OPTIONS).cost[0])(jnp.asarray(states[:2]))
+    np.testing.assert_allclose(np.asarray(mapped), np.asarray(plain.cost)[:2], rtol=1e-12)
+
+    grad = np.asarray(jax.grad(lambda x: jnp.nansum(landing_jax.solve(x, **OPTIONS).cost))(jnp.asarray(states)))
+    ok = np.asarray(plain.success)
+    assert ok[:3].all() and np.asarray(plain.fast_path)[:2].all()
+    lam0 = np.asarray(plain.lam)[ok, 0]
+    np.testing.assert_allclose(grad[ok], lam0, rtol=0, atol=1e-5 * np.abs(lam0).max())
+    assert np.all(grad[~ok] == 0.0)

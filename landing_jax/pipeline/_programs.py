@@ -198,7 +198,8 @@ class Program:
         with self._lock:
             if self._compiled is None:
                 t0 = time.perf_counter()
-                compiled = jax.jit(self._flat).lower(*self._avals).compile()
+                with _without_jax_cache():
+                    compiled = jax.jit(self._flat).lower(*self._avals).compile()
                 path = self._path()
                 if path is not None:
                     self._store(path, compiled)
@@ -237,7 +238,32 @@ class Program:
 
     def __call__(self, *args):
         self.compile()
-        return self._result(tuple(self._compiled(*self._inputs(args))))
+        inputs = self._inputs(args)
+        try:
+            out = self._compiled(*inputs)
+        except jax.errors.JaxRuntimeError as error:
+            # An entry that loads but lacks a function (one serialized from an executable that
+            # was itself deserialized) fails only when run: compile it again, once.
+            if self.source != "cache" or "not found" not in str(error):
+                raise
+            _warn_once(f"landing_jax: the cached program {self._path().name} does not run ({error}); "
+                       "compiling it again")
+            with self._lock:
+                self._compiled = None
+                self._path().unlink(missing_ok=True)
+            self.compile()
+            out = self._compiled(*inputs)
+        return self._result(tuple(out))
+
+
+def _without_jax_cache():
+    """JAX's own persistent cache off for this thread's compile: an executable that JAX loads
+    from it serializes into an entry that loads but lacks functions when run (jaxlib 0.10:
+    "Function ... not found"), so the library's programs are always compiled for real. The
+    user's setting is left as it is for everything else."""
+    from jax._src import config
+
+    return config.enable_compilation_cache(False)
 
 
 def fields_of(cls) -> Callable:

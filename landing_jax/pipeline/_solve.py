@@ -22,7 +22,7 @@ from jaxtyping import ArrayLike
 from .._batching import _validated_x0
 from .._concurrent import map_concurrently
 from ._cascade import cascade
-from ._config import LandingProblem, WarmStart
+from ._config import Homotopy, LandingProblem, WarmStart
 from ._execution import Execution, default_execution, for_concurrency
 from ._programs import compile_in_background, fields_of, is_dynamic, program
 from ._solution import LandingSolution
@@ -39,6 +39,11 @@ def default_problem() -> LandingProblem:
 def default_warm_start() -> WarmStart:
     """The shipped warm start: the shipped library of 511 solved landings."""
     return WarmStart()
+
+
+@functools.cache
+def _bare_warm_start() -> WarmStart:
+    return WarmStart(library=None, check=None)
 
 
 def _shard(fn, mesh):
@@ -76,7 +81,10 @@ class Stages:
         # program serves every value of it: the cheapest-extremal check (the host's cascade
         # reads it), and, but for `conclude`, the returned samples (a user's most common change).
         unchecked = eqx.tree_at(lambda p: p.warm.check, pipeline, None, is_leaf=lambda x: x is None)
-        self.concluding = unchecked
+        # `conclude` reads neither the warm start nor the homotopies: one program of it serves
+        # the fast path, the full pipeline and every homotopy (and so does its derivative).
+        self.concluding = dataclasses.replace(pipeline, warm=_bare_warm_start(),
+                                              problem=dataclasses.replace(pipeline.problem, homotopy=Homotopy()))
         self.search = eqx.tree_at(lambda p: p.problem, unchecked, dataclasses.replace(pipeline.problem, n_times=2))
         d = execution.devices
         rows, fallback = execution.rows * d, execution.fallback_rows * d
