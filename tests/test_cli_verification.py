@@ -14,6 +14,7 @@ import pytest
 import landing_jax
 from landing_jax import Status
 from landing_jax.cli import main
+from landing_jax.pipeline import default_problem
 
 
 def fake_solution(x0, n_nodes):
@@ -32,9 +33,10 @@ def fake_solution(x0, n_nodes):
 def fakes():
     calls = []
 
-    def solve(x0, pipeline):
-        calls.append((np.asarray(x0).copy(), pipeline.n_nodes))
-        return fake_solution(np.asarray(x0), pipeline.n_nodes)
+    def solve(x0, problem=None, warm_start=None, execution=None):
+        n_nodes = (problem or default_problem()).n_nodes
+        calls.append((np.asarray(x0).copy(), n_nodes))
+        return fake_solution(np.asarray(x0), n_nodes)
 
     def verify(sol):
         # Row with x = 1 fails on the coarse mesh (tf stands for the mesh size here); with
@@ -91,9 +93,9 @@ def test_solve_verified_reports_which_rows_were_refined(fakes):
     calls, solve, verify = fakes
     x0 = np.zeros((3, 12))
     x0[1, 0] = 1.0
-    result = landing_jax.solve_verified(x0, batch_size=2, solve_fn=solve, verify_fn=verify)
-    # Chunks of 2 rows (the last one padded), then the one unverified row on the fine mesh.
-    assert [(c.shape[0], n) for c, n in calls] == [(2, 81), (2, 81), (1, 161)]
+    result = landing_jax.solve_verified(x0, solve_fn=solve, verify_fn=verify)
+    # The batch, then the one unverified row on the twice finer mesh.
+    assert [(c.shape[0], n) for c, n in calls] == [(3, 81), (1, 161)]
     np.testing.assert_array_equal(result.refined, [False, True, False])
     assert result.verification.passed.all()
     np.testing.assert_array_equal(result.verification.defect, [1e-6, 1e-6, 1e-6])

@@ -293,8 +293,9 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
     front = dataclasses.replace(front, status=front.status.at[0].set(Status.TOLERANCE_NOT_MET))
     refined, padded = stages.programs["refine"](stages.search, front), _pad_candidates_np(front)
     assert refined.tau.shape == padded.tau.shape == (rows, 2 * n - 1)
+    need = np.asarray(front.status) == Status.TOLERANCE_NOT_MET
     for a, b in zip(jax.tree.leaves(refined), jax.tree.leaves(padded)):
-        np.testing.assert_array_equal(np.asarray(a)[1:], np.asarray(b)[1:])
+        np.testing.assert_array_equal(np.asarray(a)[~need], np.asarray(b)[~need])
     assert refined.status[0] == Status.SUCCESS
     assert np.unique(np.asarray(refined.tau[0])).size == 2 * n - 1
 
