@@ -305,8 +305,12 @@ def program(name: str, fn: Callable, args: tuple, result: Callable = tuple, cach
 _QUEUE: "queue.Queue[Program]" = queue.Queue()
 _STARTED: set = set()
 _WORKERS: list = []
-#: Threads that compile in the background: a CPU compiles one program on about one core.
-COMPILE_THREADS = 2
+#: Threads that compile in the background. One: the programs every call needs come first in
+#: the queue (front, assess, conclude), and a second compile at the same time slows the first
+#: one down (XLA's CPU compiler splits its code generation over the cores): on this 2-core
+#: machine with the other core busy, the first landing took 154 s with two threads and 65 s
+#: with one (docs/results.md, "Every door").
+COMPILE_THREADS = 1
 
 
 _BUSY = [0]
