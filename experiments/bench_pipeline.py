@@ -17,6 +17,7 @@ fallback's share is a lower bound). `--library none` runs the pipeline without t
 """
 
 import argparse
+import dataclasses
 import json
 import resource
 import sys
@@ -56,6 +57,10 @@ def main(argv=None):
                         help="precision of the landing_jax solve (float32 for GPU throughput)")
     parser.add_argument("--library", default=None,
                         help="library of solved landings: a path, or 'none' (default: shipped)")
+    parser.add_argument("--check-turn", default=None,
+                        help="the cheapest-extremal check's yaw-turn threshold in rad, or 'none' (default: shipped)")
+    parser.add_argument("--check-tf-margin", default=None,
+                        help="its t_f margin over the t_f network in s, or 'none' (default: shipped)")
     parser.add_argument("--out", default="results/bench_pipeline.json")
     args = parser.parse_args(argv)
 
@@ -70,6 +75,12 @@ def main(argv=None):
         options["rotated_yaw"] = parse_rotated_yaw(args.rotated_yaw)
     configured_ = configured(**options)
     problem, warm = configured_["problem"], configured_["warm_start"]
+    if args.check_turn is not None or args.check_tf_margin is not None:
+        value = lambda text, shipped: shipped if text is None else (None if text == "none" else float(text))
+        check = dataclasses.replace(warm.check, turn=value(args.check_turn, warm.check.turn),
+                                    tf_margin=value(args.check_tf_margin, warm.check.tf_margin))
+        warm = dataclasses.replace(warm, check=check)
+        options.update(check_turn=check.turn, check_tf_margin=check.tf_margin)
     execution = default_execution()
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, problem, warm).tf)
@@ -92,7 +103,7 @@ def main(argv=None):
     k = warm.neighbours
     solves = np.where(fast, k * (steps + 2), problem.homotopy.n_candidates * (steps + 1)
                       + (k * 2 if warm.library is not None else 0))
-    both = np.asarray(scipy_ok) & success[: args.scipy_count]
+    both = np.asarray(scipy_ok, bool) & success[: args.scipy_count]
     out = {
         "batch": args.batch,
         "dtype": args.dtype,

@@ -103,11 +103,18 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray) -> 
     e = run_chunks(stages.warm, x0, size, workers, every, np.full(x0.shape[0], stages.full_budget, np.int32))
     if check is None:
         return e
-    for rows, turn_class in extra_solves(check, e, tf_pred):
-        n = rows.size
-        other = run_chunks(stages.warm, x0[rows], size, workers, np.full(n, turn_class, np.int32),
-                           np.full(n, check.trials, np.int32))
-        keep_cheaper(e, rows, other)
+    extra = extra_solves(check, e, tf_pred)
+    if not extra:
+        return e
+    # Every (row, class) pair in one pass through the programs (the class is a per-row input):
+    # a class with few rows would otherwise cost a whole program call of its own.
+    rows = np.concatenate([r for r, _ in extra])
+    turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
+    other = run_chunks(stages.warm, x0[rows], size, workers, turn, np.full(rows.size, check.trials, np.int32))
+    start = 0
+    for r, _ in extra:  # one class at a time: a row may be solved again from several
+        keep_cheaper(e, r, {k: v[start : start + r.size] for k, v in other.items()})
+        start += r.size
     return e
 
 
