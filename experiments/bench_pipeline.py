@@ -37,7 +37,7 @@ import numpy as np  # noqa: E402
 
 import landing_jax  # noqa: E402
 from landing_jax.baselines.scipy_quadrotor import space_marching  # noqa: E402
-from landing_jax.experimental import configured, parse_rotated_yaw  # noqa: E402
+from landing_jax.experimental import configured, parse_rotated_yaw, wait_for_background_compiles  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
 from landing_jax.pipeline import default_execution  # noqa: E402
 
@@ -85,6 +85,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, problem, warm).tf)
     compile_s = time.perf_counter() - t0
+    wait_for_background_compiles()  # the stages this batch did not need, compiled meanwhile
     t0 = time.perf_counter()
     sol = landing_jax.solve(x0.copy(), problem, warm)
     jax.block_until_ready(sol.tf)

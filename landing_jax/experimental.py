@@ -3,6 +3,8 @@ stability: these follow the internals).
 
 - `programs_made()`: this process's compiled programs, where each came from (compiled, or
   loaded from the cache folder) and the seconds it took.
+- `wait_for_background_compiles()`: return once no program compiles in the background (the
+  benchmarks call it before they time anything).
 - `configured(**options)`: `solve`'s `problem` and `warm_start` for the command line's plain
   options (n_steps, n_nodes, n_times, tf_predictor, yaw_wrap, rotated_yaw, library).
 - `host_devices_from_environment()`: `LANDING_JAX_HOST_DEVICES=D` host devices, as the command
@@ -16,6 +18,7 @@ from .cli import _configured as configured
 from .cli import _rotated_yaw as parse_rotated_yaw
 from .cli import _use_host_devices as host_devices_from_environment
 from .pipeline._cascade import extra_solves
-from .pipeline._programs import programs_made
+from .pipeline._programs import programs_made, wait_for_background_compiles
 
-__all__ = ["configured", "extra_solves", "host_devices_from_environment", "parse_rotated_yaw", "programs_made"]
+__all__ = ["configured", "extra_solves", "host_devices_from_environment", "parse_rotated_yaw", "programs_made",
+           "wait_for_background_compiles"]

@@ -347,6 +347,16 @@ def _finish_compiles() -> None:
     _QUEUE_IDLE.wait()
 
 
+def wait_for_background_compiles() -> None:
+    """Return once no program is compiling in the background or queued (a benchmark calls it
+    before it times anything: a compile running meanwhile takes a core)."""
+    while True:
+        with _REGISTRY_LOCK:
+            if _QUEUE.empty() and _BUSY[0] == 0:
+                return
+        time.sleep(0.05)
+
+
 def compile_in_background(programs) -> None:
     """Make every one of `programs` ready: those the disk cache holds are loaded here, the
     others compiled, in order, in daemon threads. A later call that needs one waits only for
