@@ -24,8 +24,8 @@ time x workers / chunks: the worker time a chunk costs beyond its solve, with th
 and the driver's CPU time per chunk (this process runs Dask's scheduler too): where the driver
 becomes the limit of a large cluster.
 
-`identity`: one process and `local:2` with `solve_kwargs={"workers": 1}` (each chunk solved as
-one program, as a worker with one core does): the two datasets must be byte-identical.
+`identity`: one process and `local:2` with the shipped `landing_jax.solve` (its programs have
+one size whatever the batch and the worker's cores): the two datasets must be byte-identical.
 
 `model`: the cost model of docs/cluster.md for N machines like this one, from the JSON files of
 `paths` and `overhead` (`--paths-json`, `--overhead-json`, `--total-paths`).
@@ -214,7 +214,7 @@ def overhead(args) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------
-# identity: chunks solved as one program in both
+# identity: the shipped solve in both
 
 
 def identity(args) -> dict:
@@ -222,7 +222,7 @@ def identity(args) -> dict:
     from landing_jax.data import generate_dataset, load_dataset
 
     work = Path(tempfile.mkdtemp(prefix="bench_cluster_identity_"))
-    kwargs = dict(seed=args.seed, chunk_size=args.chunk_size, progress=False, solve_kwargs={"workers": 1})
+    kwargs = dict(seed=args.seed, chunk_size=args.chunk_size, progress=False, solve_kwargs=None)
     out = {"n_paths": args.n_paths, "load_before": load()}
     try:
         t = time.perf_counter()

@@ -114,6 +114,9 @@ def connect(
         raise ValueError(f"a cluster is 'local:N' or a scheduler address, not {spec!r}")
     cache = os.fspath(cache_dir) if cache_dir is not None else _driver_cache_dir()
     x64 = bool(jax.config.jax_enable_x64)
+    from ..pipeline import cache_dir as programs_dir
+
+    programs = "" if programs_dir() is None else os.fspath(programs_dir())
     if spec == "local" or spec.startswith("local:"):
         text = spec.partition(":")[2]
         try:
@@ -133,10 +136,10 @@ def connect(
         except BaseException:
             local.close()
             raise
-        return Cluster(client, WorkerSetup(x64=x64, cache_dir=cache, cores=cores), local)
+        return Cluster(client, WorkerSetup(x64=x64, cache_dir=cache, cores=cores, programs_dir=programs), local)
     address = spec if "://" in spec else f"tcp://{spec}"
     try:
         client = distributed.Client(address, timeout=timeout)
     except OSError as e:
         raise OSError(f"cannot join the cluster at {address}: {e}") from None
-    return Cluster(client, WorkerSetup(x64=x64, cache_dir=cache, cores=None))
+    return Cluster(client, WorkerSetup(x64=x64, cache_dir=cache, cores=None, programs_dir=programs))

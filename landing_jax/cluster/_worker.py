@@ -27,6 +27,10 @@ class WorkerSetup:
       precision the driver would).
     - `cache_dir`: the persistent compilation cache (`jax_compilation_cache_dir`) shared by the
       workers, or None to leave the workers' own setting.
+    - `programs_dir`: landing_jax's folder of compiled programs (`LANDING_JAX_CACHE_DIR`, the
+      driver's `landing_jax.pipeline.cache_dir()`; "" for none), set in the worker before its
+      first solve, so that the workers load what one of them (or the driver) compiled; None
+      leaves the workers' own.
     - `cores`: for a cluster started here, the cores of each worker, indexed by the worker's
       name (0 to N - 1); None leaves each worker the affinity it was started with.
     """
@@ -34,6 +38,7 @@ class WorkerSetup:
     x64: bool
     cache_dir: str | None = None
     cores: tuple[tuple[int, ...], ...] | None = None
+    programs_dir: str | None = None
 
 
 def core_shares(cores: list[int], n_workers: int) -> tuple[tuple[int, ...], ...]:
@@ -80,6 +85,9 @@ def prepare(setup: WorkerSetup) -> None:
                               "thread pool keeps the size it had", RuntimeWarning, stacklevel=2)
             _pin(share)
     jax.config.update("jax_enable_x64", setup.x64)
+    if setup.programs_dir is not None and _applied is None:
+        # Before the first solve: `default_execution()` reads it once per process.
+        os.environ["LANDING_JAX_CACHE_DIR"] = setup.programs_dir
     if setup.cache_dir is not None:
         try:
             Path(setup.cache_dir).mkdir(parents=True, exist_ok=True)
