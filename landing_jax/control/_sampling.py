@@ -50,7 +50,7 @@ from ._closed_loop import ClosedLoopSimulator, FlightStatus
 from ._dataset import solve_states
 from ._fit import fit_feedback
 from ._io import load_controller, save_controller
-from ._network import LearnedFeedback, make_feedback_network, training_targets
+from ._network import LearnedFeedback, make_feedback_network, training_targets, with_terminal_regulator
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +76,9 @@ class SamplingConfig:
       continue from the previous round's weights); `batch_size`, `learning_rate`.
     - `costate_weight`: for a costate network, the loss weight of the costates that do not
       enter the control (those that do, lambda_vz and lambda_w, get 1).
+    - `terminal_inner`, `terminal_outer`: radii in |g(x)|_2 of the hover LQR blended in near the
+      pad (`with_terminal_regulator`); `terminal_outer` 0 for none. The flights of the loop fly
+      the network with it, so the visited states are those of the controller that is shipped.
     """
 
     seed: int = 52500
@@ -98,6 +101,8 @@ class SamplingConfig:
     batch_size: int = 512
     learning_rate: float = 2e-3
     costate_weight: float = 0.1
+    terminal_inner: float = 0.0
+    terminal_outer: float = 0.0
 
 
 def _check_config(work: Path, config: SamplingConfig) -> None:
@@ -202,6 +207,9 @@ def _train(pairs, config: SamplingConfig, round_: int, previous: LearnedFeedback
     if previous is None:
         net = make_feedback_network(x, targets, key=key_init, output=config.output, width=config.width,
                                     depth=config.depth, activation=config.activation)
+        if config.terminal_outer > 0:
+            # only the MLP is trained: the regulator stays as made here in every later round
+            net = with_terminal_regulator(net, (config.terminal_inner, config.terminal_outer))
         epochs = config.epochs_first
     else:
         net, epochs = previous, config.epochs_round
