@@ -135,7 +135,9 @@ def _cmd_train_controller(args) -> int:
     from ._io import DEFAULT_VALUE_PATH, save_controller
     from ._sampling import SamplingConfig, train_controller, train_value_baseline
 
-    config = SamplingConfig(seed=args.seed, n_rounds=args.rounds)
+    config = SamplingConfig(seed=args.seed)
+    if args.rounds is not None:
+        config = dataclasses.replace(config, n_rounds=args.rounds)
     if args.quick:
         config = dataclasses.replace(config, n_initial=64, n_rounds=1, n_flights=64, n_per_round=64,
                                      chunk_size=64, width=32, depth=2, epochs_first=20, epochs_round=10)
@@ -176,7 +178,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("--value-out", default="default",
                    help="where the paper's value-network feedback goes: 'default' (shipped), 'none' or a file")
     p.add_argument("--seed", type=int, default=52500, help="the loop's own seed (default 52500)")
-    p.add_argument("--rounds", type=int, default=5, help="sampling rounds after the first (default 5)")
+    p.add_argument("--rounds", type=int, default=None,
+                   help="sampling rounds after the first (default: SamplingConfig's, 4)")
     p.add_argument("--quick", action="store_true", help="a tiny run (64 paths, small network) to try it out")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(run=_reporting_usage_errors(_cmd_train_controller))

@@ -82,10 +82,10 @@ class SamplingConfig:
     """
 
     seed: int = 52500
-    n_initial: int = 1024
-    n_rounds: int = 5
-    n_flights: int = 1024
-    n_per_round: int = 1024
+    n_initial: int = 2048
+    n_rounds: int = 4
+    n_flights: int = 512
+    n_per_round: int = 1536
     late_share: float = 0.5
     late_window: float = 0.3
     solve_starts: bool = True
@@ -97,12 +97,12 @@ class SamplingConfig:
     depth: int = 3
     activation: str = "tanh"
     epochs_first: int = 150
-    epochs_round: int = 60
+    epochs_round: int = 40
     batch_size: int = 512
     learning_rate: float = 2e-3
     costate_weight: float = 0.1
-    terminal_inner: float = 0.0
-    terminal_outer: float = 0.0
+    terminal_inner: float = 0.05
+    terminal_outer: float = 0.2
 
 
 def _check_config(work: Path, config: SamplingConfig) -> None:
