@@ -1,8 +1,8 @@
 """Issue 25's evaluation: learned feedback, MPC and value feedback on the same uniform S0 states.
 
-    python experiments/control/evaluate.py --work results/controller_work --out results/control
+    python experiments/control/evaluate.py --work results/controller_work --out results/control --mass
 
-On `--n` (1000) uniform S0 states of seed `--seed` (25001: no test, benchmark or training run
+On `--n` (1000) uniform S0 states of seed `--seed` (25025: no test, benchmark or training run
 uses it), it
 
 1. solves the optimal landings (`landing_jax.solve`, chunks of 256, stored resumably in
@@ -29,9 +29,13 @@ from pathlib import Path
 import jax
 
 jax.config.update("jax_enable_x64", True)
-jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/landing_jax_helper"))
 
 import numpy as np  # noqa: E402
+
+from landing_jax.cli import compilation_cache_dir  # noqa: E402
+
+# the CLI's own cache: the solver's compiled programs are loaded, not compiled again
+jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
 
 from landing_jax.control import (  # noqa: E402
     ClosedLoopSimulator,
@@ -82,10 +86,10 @@ def main():
     parser.add_argument("--work", default="results/controller_work")
     parser.add_argument("--out", default="results/control")
     parser.add_argument("--n", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=25001)
+    parser.add_argument("--seed", type=int, default=25025)
     parser.add_argument("--controllers", default="rounds,default,value",
                         help="comma-separated: 'rounds' (every round of WORK), 'default', 'value', 'mpc', files")
-    parser.add_argument("--mpc-subset", type=int, default=64)
+    parser.add_argument("--mpc-subset", type=int, default=100)
     parser.add_argument("--mass", action="store_true", help="also fly the plant 10%% heavier and lighter")
     parser.add_argument("--tight", action="store_true", help="also the landed rate at |g(x)| <= 0.01")
     args = parser.parse_args()
@@ -117,9 +121,15 @@ def main():
                                                                "min_z")}
             entry = stats(flights, opt["cost"][:n])
             entry.update(seconds=seconds, subset=n)
-            # the learned controller on the same subset, for a like-for-like row
+            if args.mass:
+                for scale in (1.1, 0.9):
+                    f = fly_mpc(x0[:n], plant=Quadrotor(mass=2.0 * scale))
+                    entry[f"mass_{scale}"] = stats({k: np.asarray(getattr(f, k)) for k in
+                                                    ("landed", "status", "t_end", "landing_error", "cost",
+                                                     "min_z")}, opt["cost"][:n])
             results[name] = entry
             print(name, json.dumps(entry), flush=True)
+            results_path.write_text(json.dumps(results, indent=1))
             continue
         if name == "default":
             policy = default_controller()
@@ -144,6 +154,31 @@ def main():
         print(name, json.dumps(entry), flush=True)
         results_path.write_text(json.dumps(results, indent=1))
     results_path.write_text(json.dumps(results, indent=1))
+    table = markdown_table(results)
+    (out / "table.md").write_text(table)
+    print(table)
+
+
+def _pct(entry, key=None):
+    e = entry if key is None else entry.get(key)
+    return "" if e is None else f"{100 * e['landed']:.1f}"
+
+
+def markdown_table(results: dict) -> str:
+    """The table of docs/control.md from the evaluation's numbers."""
+    lines = ["| controller | states | landed % | mean cost / optimal | p99 cost / optimal | landed %, mass x1.1 "
+             "| landed %, mass x0.9 | flight time [s] | trained on |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, e in results.items():
+        if name == "optimal":
+            continue
+        label = f"round {e['round']}" if "round" in e else name
+        data = f"{e['pairs']} pairs" if e.get("pairs") else ""
+        mean = f"{e['ratio_mean']:.4f}" if "ratio_mean" in e else ""
+        p99 = f"{e['ratio_p99']:.4f}" if "ratio_p99" in e else ""
+        lines.append(f"| {label} | {e['n']} | {_pct(e)} | {mean} | {p99} | {_pct(e, 'mass_1.1')} "
+                     f"| {_pct(e, 'mass_0.9')} | {e.get('seconds', float('nan')):.1f} | {data} |")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
