@@ -131,6 +131,29 @@ def _cmd_closed_loop(args) -> int:
     return 0
 
 
+#: The terminal blend of the shipped controller, INNER:OUTER:QZ:QW: the hover LQR with state weights
+#: QZ on the altitude and QW on the body vertical velocity (1 on the rest) takes over between
+#: |g(x)| = OUTER and INNER. Chosen after training on training-side states
+#: (experiments/control/probe_blend.py; docs/control.md): the blend is not trained.
+SHIPPED_BLEND = "0.5:2.0:30:30"
+
+
+def shipped_blend(net, blend: str = SHIPPED_BLEND):
+    """Return `net` with the terminal blend `blend` ("INNER:OUTER:QZ:QW", see `SHIPPED_BLEND`)."""
+    from ..models import Quadrotor
+    from ._lqr import hover_lqr
+    from ._network import with_terminal_regulator
+
+    try:
+        inner, outer, qz, qw = (float(v) for v in blend.split(":"))
+    except ValueError:
+        raise _usage_error(f"--blend must be INNER:OUTER:QZ:QW or none, got {blend!r}") from None
+    q = np.ones(12)
+    q[2], q[5] = qz, qw
+    model = net.model if isinstance(net.model, Quadrotor) else Quadrotor()
+    return with_terminal_regulator(net, (inner, outer), hover_lqr(model, state_weight=q))
+
+
 def _cmd_train_controller(args) -> int:
     from ._io import DEFAULT_VALUE_PATH, save_controller
     from ._sampling import SamplingConfig, train_controller, train_value_baseline
@@ -142,11 +165,15 @@ def _cmd_train_controller(args) -> int:
         config = dataclasses.replace(config, n_initial=64, n_rounds=1, n_flights=64, n_per_round=64,
                                      chunk_size=64, width=32, depth=2, epochs_first=20, epochs_round=10)
     start = time.perf_counter()
-    train_controller(args.work, config, progress=not args.no_progress)
+    net = train_controller(args.work, config, progress=not args.no_progress)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(Path(args.work) / f"round_{config.n_rounds}" / "controller.eqx", out)
-    print(f"learned controller of round {config.n_rounds} in {out} ({time.perf_counter() - start:.0f} s)")
+    if args.blend == "none":
+        shutil.copyfile(Path(args.work) / f"round_{config.n_rounds}" / "controller.eqx", out)
+    else:
+        save_controller(out, shipped_blend(net, args.blend))
+    print(f"learned controller of round {config.n_rounds} (blend {args.blend}) in {out} "
+          f"({time.perf_counter() - start:.0f} s)")
     if args.value_out != "none":
         value = train_value_baseline(args.work, seed=args.seed, epochs=20 if args.quick else 300)
         save_controller(DEFAULT_VALUE_PATH if args.value_out == "default" else args.value_out, value)
@@ -180,6 +207,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--seed", type=int, default=52500, help="the loop's own seed (default 52500)")
     p.add_argument("--rounds", type=int, default=None,
                    help="sampling rounds after the first (default: SamplingConfig's, 4)")
+    p.add_argument("--blend", default=SHIPPED_BLEND,
+                   help=f"terminal LQR blend of the written controller, INNER:OUTER:QZ:QW, or 'none' for the "
+                        f"loop's own (default {SHIPPED_BLEND})")
     p.add_argument("--quick", action="store_true", help="a tiny run (64 paths, small network) to try it out")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(run=_reporting_usage_errors(_cmd_train_controller))
