@@ -44,6 +44,7 @@ from landing_jax.control import (  # noqa: E402
     load_controller,
     solve_states,
 )
+from landing_jax.control._cli import SHIPPED_BLEND, shipped_blend  # noqa: E402
 from landing_jax.control._mpc_flights import fly_mpc  # noqa: E402
 from landing_jax.data import load_dataset  # noqa: E402
 from landing_jax.models import Quadrotor, sample_initial_states  # noqa: E402
@@ -91,6 +92,8 @@ def main():
                         help="comma-separated: 'rounds' (every round of WORK), 'default', 'value', 'mpc', files")
     parser.add_argument("--mpc-subset", type=int, default=100)
     parser.add_argument("--mass", action="store_true", help="also fly the plant 10%% heavier and lighter")
+    parser.add_argument("--blend", default=SHIPPED_BLEND,
+                        help="terminal blend INNER:OUTER:QZ:QW given to every round's network ('none': its own)")
     parser.add_argument("--tight", action="store_true", help="also the landed rate at |g(x)| <= 0.01")
     args = parser.parse_args()
     out = Path(args.out)
@@ -105,7 +108,7 @@ def main():
     names = []
     for name in args.controllers.split(","):
         if name == "rounds":
-            rounds = sorted(Path(args.work).glob("round_*/controller.eqx"), key=lambda p: int(p.parent.name[6:]))
+            rounds = sorted(Path(args.work).glob("round_*/controller.eqx"), key=lambda p: p.parent.name[6:])
             names += [str(p) for p in rounds]
         else:
             names.append(name)
@@ -137,13 +140,20 @@ def main():
             policy = default_value_feedback().control
         else:
             policy = load_controller(name)
+            if args.blend != "none" and name.endswith("controller.eqx"):
+                # a round's network with the shipped terminal blend (the loop's own flights used
+                # the blend of its configuration)
+                policy = shipped_blend(policy, args.blend)
         flights = fly(policy, x0)
         entry = stats(flights, opt["cost"])
         entry["seconds"] = flights["seconds"]
         if name.endswith("controller.eqx"):
             r = Path(name).parent.name[6:]
-            entry["round"] = int(r)
+            entry["round"] = r
+            entry["blend"] = args.blend
             entry["pairs"] = summary.get(r, {}).get("pairs")
+            if entry["pairs"] is None and (Path(name).parent / "pairs.txt").exists():
+                entry["pairs"] = int((Path(name).parent / "pairs.txt").read_text())
         if args.tight:
             tight = fly(policy, x0, landing_tolerance=0.01)
             entry["tight"] = stats(tight, opt["cost"])
