@@ -135,7 +135,7 @@ def _cmd_closed_loop(args) -> int:
 #: QZ on the altitude and QW on the body vertical velocity (1 on the rest) takes over between
 #: |g(x)| = OUTER and INNER. Chosen after training on training-side states
 #: (experiments/control/probe_blend.py; docs/control.md): the blend is not trained.
-SHIPPED_BLEND = "0.5:2.0:30:30"
+SHIPPED_BLEND = "0.05:0.2:10:10"
 
 
 def shipped_blend(net, blend: str = SHIPPED_BLEND):
