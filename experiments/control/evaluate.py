@@ -22,7 +22,6 @@ prints the table.
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 

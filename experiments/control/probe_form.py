@@ -9,7 +9,6 @@ the flight time for each. Training-side only: no evaluation state is used.
 """
 
 import argparse
-import os
 import time
 
 import jax
