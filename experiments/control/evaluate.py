@@ -1,8 +1,8 @@
 """Issue 25's evaluation: learned feedback, MPC and value feedback on the same uniform S0 states.
 
-    python experiments/control/evaluate.py --work results/controller_work --out results/control
+    python experiments/control/evaluate.py --work results/controller_work --out results/control --mass
 
-On `--n` (1000) uniform S0 states of seed `--seed` (25001: no test, benchmark or training run
+On `--n` (1000) uniform S0 states of seed `--seed` (25025: no test, benchmark or training run
 uses it), it
 
 1. solves the optimal landings (`landing_jax.solve`, chunks of 256, stored resumably in
@@ -22,16 +22,19 @@ prints the table.
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
-jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/landing_jax_helper"))
 
 import numpy as np  # noqa: E402
+
+from landing_jax.cli import compilation_cache_dir  # noqa: E402
+
+# the CLI's own cache: the solver's compiled programs are loaded, not compiled again
+jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
 
 from landing_jax.control import (  # noqa: E402
     ClosedLoopSimulator,
@@ -40,6 +43,7 @@ from landing_jax.control import (  # noqa: E402
     load_controller,
     solve_states,
 )
+from landing_jax.control._cli import SHIPPED_BLEND, shipped_blend  # noqa: E402
 from landing_jax.control._mpc_flights import fly_mpc  # noqa: E402
 from landing_jax.data import load_dataset  # noqa: E402
 from landing_jax.models import Quadrotor, sample_initial_states  # noqa: E402
@@ -82,11 +86,13 @@ def main():
     parser.add_argument("--work", default="results/controller_work")
     parser.add_argument("--out", default="results/control")
     parser.add_argument("--n", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=25001)
+    parser.add_argument("--seed", type=int, default=25025)
     parser.add_argument("--controllers", default="rounds,default,value",
                         help="comma-separated: 'rounds' (every round of WORK), 'default', 'value', 'mpc', files")
-    parser.add_argument("--mpc-subset", type=int, default=64)
+    parser.add_argument("--mpc-subset", type=int, default=100)
     parser.add_argument("--mass", action="store_true", help="also fly the plant 10%% heavier and lighter")
+    parser.add_argument("--blend", default=SHIPPED_BLEND,
+                        help="terminal blend INNER:OUTER:QZ:QW given to every round's network ('none': its own)")
     parser.add_argument("--tight", action="store_true", help="also the landed rate at |g(x)| <= 0.01")
     args = parser.parse_args()
     out = Path(args.out)
@@ -101,7 +107,7 @@ def main():
     names = []
     for name in args.controllers.split(","):
         if name == "rounds":
-            rounds = sorted(Path(args.work).glob("round_*/controller.eqx"), key=lambda p: int(p.parent.name[6:]))
+            rounds = sorted(Path(args.work).glob("round_*/controller.eqx"), key=lambda p: p.parent.name[6:])
             names += [str(p) for p in rounds]
         else:
             names.append(name)
@@ -117,9 +123,15 @@ def main():
                                                                "min_z")}
             entry = stats(flights, opt["cost"][:n])
             entry.update(seconds=seconds, subset=n)
-            # the learned controller on the same subset, for a like-for-like row
+            if args.mass:
+                for scale in (1.1, 0.9):
+                    f = fly_mpc(x0[:n], plant=Quadrotor(mass=2.0 * scale))
+                    entry[f"mass_{scale}"] = stats({k: np.asarray(getattr(f, k)) for k in
+                                                    ("landed", "status", "t_end", "landing_error", "cost",
+                                                     "min_z")}, opt["cost"][:n])
             results[name] = entry
             print(name, json.dumps(entry), flush=True)
+            results_path.write_text(json.dumps(results, indent=1))
             continue
         if name == "default":
             policy = default_controller()
@@ -127,13 +139,20 @@ def main():
             policy = default_value_feedback().control
         else:
             policy = load_controller(name)
+            if args.blend != "none" and name.endswith("controller.eqx"):
+                # a round's network with the shipped terminal blend (the loop's own flights used
+                # the blend of its configuration)
+                policy = shipped_blend(policy, args.blend)
         flights = fly(policy, x0)
         entry = stats(flights, opt["cost"])
         entry["seconds"] = flights["seconds"]
         if name.endswith("controller.eqx"):
             r = Path(name).parent.name[6:]
-            entry["round"] = int(r)
+            entry["round"] = r
+            entry["blend"] = args.blend
             entry["pairs"] = summary.get(r, {}).get("pairs")
+            if entry["pairs"] is None and (Path(name).parent / "pairs.txt").exists():
+                entry["pairs"] = int((Path(name).parent / "pairs.txt").read_text())
         if args.tight:
             tight = fly(policy, x0, landing_tolerance=0.01)
             entry["tight"] = stats(tight, opt["cost"])
@@ -144,6 +163,31 @@ def main():
         print(name, json.dumps(entry), flush=True)
         results_path.write_text(json.dumps(results, indent=1))
     results_path.write_text(json.dumps(results, indent=1))
+    table = markdown_table(results)
+    (out / "table.md").write_text(table)
+    print(table)
+
+
+def _pct(entry, key=None):
+    e = entry if key is None else entry.get(key)
+    return "" if e is None else f"{100 * e['landed']:.1f}"
+
+
+def markdown_table(results: dict) -> str:
+    """The table of docs/control.md from the evaluation's numbers."""
+    lines = ["| controller | states | landed % | mean cost / optimal | p99 cost / optimal | landed %, mass x1.1 "
+             "| landed %, mass x0.9 | flight time [s] | trained on |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, e in results.items():
+        if name == "optimal":
+            continue
+        label = f"round {e['round']}" if "round" in e else name
+        data = f"{e['pairs']} pairs" if e.get("pairs") else ""
+        mean = f"{e['ratio_mean']:.4f}" if "ratio_mean" in e else ""
+        p99 = f"{e['ratio_p99']:.4f}" if "ratio_p99" in e else ""
+        lines.append(f"| {label} | {e['n']} | {_pct(e)} | {mean} | {p99} | {_pct(e, 'mass_1.1')} "
+                     f"| {_pct(e, 'mass_0.9')} | {e.get('seconds', float('nan')):.1f} | {data} |")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
