@@ -322,14 +322,14 @@ def test_transformations_of_solve_take_the_fast_path_and_give_its_answers(states
     assert np.all(grad[~ok] == 0.0)
 
 
-#: Two states of S0 from this project's own cheapest-extremal study (rows 254 and 293 of
+#: Two states of S0 from this project's own cheapest-extremal study (rows 801 and 293 of
 #: `python experiments/studies/cheapest_extremal.py --n 1000 --seed 2902`; no benchmark or other
 #: test draws that seed). The fast path's first solve reaches a costlier branch: on the first,
-#: turning -0.07 rad in yaw (cost 39.47896, where the full pipeline lands too), against -7.52 rad
-#: (37.68103); on the second -2.49 rad (20.81061) against +1.95 (19.95815, the full pipeline's).
+#: turning +0.13 rad in yaw (cost 34.56491, where the full pipeline lands too), against -6.13 rad
+#: (33.28636); on the second -2.49 rad (20.81061) against +1.95 (19.95815, the full pipeline's).
 CHECK_STATES = np.array([
-    [-2.7808451016704527, -2.900543933476172, 99.03874362583272, -0.23205304557053918, -0.36467421409106193,
-     0.4136946085725788, 0.06616238984546441, 0.011109157538373937, -1.631625871975068, 0.0, 0.0, 0.0],
+    [4.183211302135135, -7.527667027704545, 77.82894770956086, 0.45907412121881297, -0.24001980735280304,
+     0.0010463116269265882, 0.06521077897165284, 0.13821663603461964, -1.0411154217529783, 0.0, 0.0, 0.0],
     [4.3119604012362736, 9.672435094785271, 25.37516156693334, 0.2912140859193968, -0.31935821570377865,
      -0.3569641316797656, -0.14339433973779858, -0.08484849167725028, 0.9691473622875231, 0.0, 0.0, 0.0]])
 
@@ -338,10 +338,10 @@ def test_the_cheapest_extremal_check_replaces_a_costlier_first_branch():
     first = landing_jax.solve(CHECK_STATES, PROBLEM, WarmStart(check=None))
     kept = landing_jax.solve(CHECK_STATES, **OPTIONS)
     assert np.asarray(first.success).all() and np.asarray(kept.success).all(), kept.reasons
-    assert np.asarray(kept.fast_path).all()
-    np.testing.assert_allclose(np.asarray(first.cost), [39.478959, 20.810611], rtol=1e-5)
-    np.testing.assert_allclose(np.asarray(kept.cost), [37.681026, 19.958153], rtol=1e-5)
+    assert np.asarray(first.fast_path).all() and np.asarray(kept.fast_path).all()
+    np.testing.assert_allclose(np.asarray(first.cost), [34.564912, 20.810611], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(kept.cost), [33.286355, 19.958153], rtol=1e-5)
     x = np.asarray(kept.x)
     turn = x[:, -1, 8] - x[:, 0, 8]
-    assert turn[0] < -7.0 and 1.5 < turn[1] < 2.5  # the branches the check found
+    assert turn[0] < -6.0 and 1.5 < turn[1] < 2.5  # the branches the check found
     assert np.asarray(landing_jax.verify(kept).passed).all()
