@@ -3,7 +3,7 @@
 `_staircase_kernel.cc` does the elimination of `_staircase.factor` and the substitutions of
 `_staircase.solve` for a whole batch in one call: in XLA's CPU backend the jnp/LAPACK version
 is a `lax.scan` over the panels whose time is the dispatch of many small operations and LAPACK
-calls, not arithmetic (docs/results.md, "Compiled kernels and host devices"). The factors have
+calls, not arithmetic (docs/history.md, 1.8 "Compiled kernels"). The factors have
 the same layout (`StaircaseLU`), so either substitution works with either factorisation.
 
 `pip install` compiles the kernel (`hatch_build.py`); without a C++ compiler it is left out

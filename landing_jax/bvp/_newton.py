@@ -14,7 +14,7 @@ which no path needs a new Jacobian skip it entirely; the per-path work is vmappe
 for one only, and each line-search trial the substitutions of the rows still searching
 (`landing_jax._chunked.update_rows`): in a continuation most rows take chord steps while a few
 slow ones ask for a new Jacobian at nearly every iteration, so whole-batch refreshes spent most
-of the time on rows that did not need them (docs/results.md, "Per-row refreshes").
+of the time on rows that did not need them (docs/history.md, 1.6 "Per-row refreshes").
 """
 
 import equinox as eqx

@@ -2,8 +2,10 @@
 path (the paper's section 4), feedback from a learned value function (its section 5), and a
 learned state feedback trained by sampling the states its own closed loops visit (issue 25)."""
 
+from ._adaptive import MassAdaptiveFeedback
 from ._closed_loop import ClosedLoopSimulator, Flights, FlightStatus, flight_messages, fly
 from ._dataset import solve_states
+from ._dynamic import AbstractDynamicFeedback, StaticFeedback, as_dynamic
 from ._features import costate_turned_back, features, turned_to_zero_yaw
 from ._fit import FitHistory, feedback_loss, fit_feedback
 from ._guess import closed_loop_guess
@@ -38,6 +40,10 @@ from ._value_feedback import (
 )
 
 __all__ = [
+    "AbstractDynamicFeedback",
+    "MassAdaptiveFeedback",
+    "StaticFeedback",
+    "as_dynamic",
     "ClosedLoop",
     "ClosedLoopSimulator",
     "DEFAULT_CONTROLLER_PATH",

@@ -76,18 +76,24 @@ def resolve_controller(name: str):
 
 
 def fly_controller(name: str, x0: np.ndarray, *, mass_scale: float = 1.0, t_max: float = 60.0,
-                   landing_tolerance: float = 0.05, batch_size: int = 1024):
+                   landing_tolerance: float = 0.05, batch_size: int = 1024, adapt_mass: bool = False):
     """Return the `Flights` of the controller `name` (see `resolve_controller`, or 'mpc') from x0
-    on a quadrotor `mass_scale` times as heavy as the controller's model."""
+    on a quadrotor `mass_scale` times as heavy as the controller's model; with `adapt_mass` the
+    feedback flies inside a `MassAdaptiveFeedback` (it estimates the plant's mass online)."""
     from ..models import Quadrotor
+    from ._adaptive import MassAdaptiveFeedback
     from ._closed_loop import ClosedLoopSimulator, Flights
     from ._mpc_flights import fly_mpc
 
     plant = Quadrotor(mass=2.0 * mass_scale)
     options = {"t_max": t_max, "landing_tolerance": landing_tolerance}
     if name == "mpc":
+        if adapt_mass:
+            raise _usage_error("--adapt-mass wraps a state feedback; the MPC is not one")
         return fly_mpc(x0, plant=plant, **options)
     policy = resolve_controller(name)
+    if adapt_mass:
+        policy = MassAdaptiveFeedback(policy, Quadrotor())
     simulator = ClosedLoopSimulator(plant, **options)
     # one compiled size for every chunk: the rows padded to a power of two, at most batch_size
     size = min(batch_size, 1 << int(np.ceil(np.log2(max(x0.shape[0], 1)))))
@@ -111,13 +117,16 @@ def _cmd_closed_loop(args) -> int:
     x0 = load_states(args.x0)
     start = time.perf_counter()
     flights = fly_controller(args.controller, x0, mass_scale=args.plant_mass_scale, t_max=args.t_max,
-                             landing_tolerance=args.landing_tolerance)
+                             landing_tolerance=args.landing_tolerance, adapt_mass=args.adapt_mass)
     seconds = time.perf_counter() - start
     out = {"x0": x0, "landed": np.asarray(flights.landed), "t_land": np.asarray(flights.t_land),
            "landing_error": np.asarray(flights.landing_error), "cost": np.asarray(flights.cost),
            "min_z": np.asarray(flights.min_z), "status": np.asarray(flights.status),
            "t_end": np.asarray(flights.t_end)}
     out["reason"] = flight_messages(out["status"])
+    if args.adapt_mass:
+        # the controller's own estimate of the plant's mass when the flight stopped
+        out["estimated_mass"] = 1.0 / np.asarray(flights.controller_state)[:, 1]
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     _atomic(path, lambda f: np.savez(f, **out))
@@ -192,6 +201,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--out", default="results/closed_loop.npz", help="output .npz")
     p.add_argument("--plant-mass-scale", type=float, default=1.0,
                    help="simulate a plant this many times as heavy as the controller's model (default 1)")
+    p.add_argument("--adapt-mass", action="store_true",
+                   help="fly the feedback inside MassAdaptiveFeedback: it estimates the plant's mass online "
+                        "and scales its thrust (the controller never reads the plant's mass)")
     p.add_argument("--t-max", type=float, default=60.0, help="time limit [s] (default 60)")
     p.add_argument("--landing-tolerance", type=float, default=0.05,
                    help="landed once |g(x)| <= this (default 0.05)")

@@ -1,7 +1,8 @@
 """Closed-loop flights under any state feedback u = pi(x), batched, jit-compiled, with diffrax.
 
 A flight integrates x' = f(x, pi(x)) together with the paper's running cost c' = L(x, pi(x))
-(Tsit5, adaptive steps) from x0 until the first of these events:
+(Tsit5, adaptive steps) from x0 until the first of these events (a feedback with a state of its
+own, an `AbstractDynamicFeedback`, has that state integrated alongside):
 
 - **landed**: |g(x)|_2 = `landing_tolerance` (a downcrossing, located by a root find on the
   dense output), g the BVP's own terminal constraint (for the quadrotor p = v = w = 0,
@@ -29,6 +30,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ..ocp import AbstractOptimalControlProblem
+from ._dynamic import as_dynamic
 
 
 class FlightStatus(enum.IntEnum):
@@ -80,6 +82,8 @@ class Flights(eqx.Module):
     - `x_end` (B, n): the state at t_end.
     - `times` (K,), `states` (B, K, n): the path at `n_save` uniform times on [0, t_max]
       (K = 0 unless asked for; inf after t_end, as diffrax fills them).
+    - `controller_state` (B, p): a dynamic feedback's own state at t_end (p = 0 for a state
+      feedback u = pi(x); NaN for a bad input).
     """
 
     x0: Float[Array, "B n"]
@@ -92,6 +96,7 @@ class Flights(eqx.Module):
     x_end: Float[Array, "B n"]
     times: Float[Array, " K"]
     states: Float[Array, "B K n"]
+    controller_state: Float[Array, "B p"]
 
     @property
     def t_land(self) -> Float[Array, " B"]:
@@ -142,16 +147,20 @@ class ClosedLoopSimulator(eqx.Module):
         # a harmless stand-in (hover 10 m up) so that a bad row costs the batch nothing
         safe = jnp.zeros_like(x0).at[self.altitude_index].set(10.0)
         x0 = jnp.where(bad_input, safe, x0)
+        controller = as_dynamic(policy)
+        s0 = controller.init(x0)
 
-        def control(x):
-            u = policy(x)
-            ok = jnp.all(jnp.isfinite(u)) & ~self._bad(x)
+        def control(y):
+            x, s = y[:n], y[n + 1:]
+            u = controller.control(x, s)
+            ok = jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(s)) & ~self._bad(x)
             return jnp.where(ok, u, plant.reference_control(x)), ok
 
         def rhs(t, y, args):
-            x = y[:n]
-            u, ok = control(x)
-            dy = jnp.append(plant.dynamics(x, u), plant.running_cost(x, u))
+            x, s = y[:n], y[n + 1:]
+            u, ok = control(y)
+            dy = jnp.concatenate([plant.dynamics(x, u), plant.running_cost(x, u)[None],
+                                  controller.rate(x, s, u)])
             # frozen once diverged: the diverged event then fires at the step's end
             return jnp.where(ok, dy, 0.0)
 
@@ -173,7 +182,7 @@ class ClosedLoopSimulator(eqx.Module):
             times = jnp.linspace(0.0, self.t_max, self.n_save, dtype=x0.dtype)
             subs.append(dfx.SubSaveAt(ts=times, fn=lambda t, y, args: y[:n]))
         sol = dfx.diffeqsolve(
-            dfx.ODETerm(rhs), dfx.Tsit5(), 0.0, self.t_max, None, jnp.append(x0, 0.0),
+            dfx.ODETerm(rhs), dfx.Tsit5(), 0.0, self.t_max, None, jnp.concatenate([x0, jnp.zeros((1,), x0.dtype), s0]),
             saveat=dfx.SaveAt(subs=subs),
             stepsize_controller=dfx.PIDController(rtol=self.rtol, atol=self.atol),
             event=event, max_steps=self.max_steps, throw=False,
@@ -184,7 +193,7 @@ class ClosedLoopSimulator(eqx.Module):
         min_z = jnp.minimum(z0, jnp.min(jnp.where(jnp.isfinite(sol.ys[1]), sol.ys[1], jnp.inf)))
         error = jnp.linalg.norm(plant.terminal_constraint(x_end))
         fired_land, fired_crash, fired_diverge = sol.event_mask
-        fired_diverge = fired_diverge | ~control(x_end)[1]
+        fired_diverge = fired_diverge | ~control(y_end)[1]
         at_start = jnp.linalg.norm(plant.terminal_constraint(x0)) <= self.landing_tolerance
         ok_run = (sol.result == dfx.RESULTS.successful) | (sol.result == dfx.RESULTS.event_occurred)
         status = jnp.select(
@@ -202,7 +211,8 @@ class ClosedLoopSimulator(eqx.Module):
         min_z = jnp.where(bad_input, nan, jnp.where(at_start, z0, min_z))
         states = sol.ys[2] if self.n_save else jnp.zeros((0, n), x0.dtype)
         states = jnp.where(bad_input, jnp.nan, states)
-        return status, t_end, error, cost, min_z, x_end, states
+        s_end = jnp.where(bad_input, jnp.nan, jnp.where(at_start, s0, y_end[n + 1:]))
+        return status, t_end, error, cost, min_z, x_end, states, s_end
 
     @eqx.filter_jit
     def _fly(self, policy, x0):
@@ -212,9 +222,10 @@ class ClosedLoopSimulator(eqx.Module):
         """Fly `policy` from every row of x0.
 
         **Arguments:**
-        - `policy`: the feedback, a callable x (n,) -> u (m,); an `eqx.Module` (e.g. a
-          `LearnedFeedback`) is traced with its arrays as inputs, so another policy of the same
-          structure reuses the compiled program.
+        - `policy`: the feedback, a callable x (n,) -> u (m,), or an `AbstractDynamicFeedback`
+          (a controller with a state of its own, integrated with the plant's); an `eqx.Module`
+          (e.g. a `LearnedFeedback`) is traced with its arrays as inputs, so another policy of
+          the same structure reuses the compiled program.
         - `x0`: the initial states, (B, n) or (n,) (then B = 1).
 
         **Returns:** `Flights` with B rows in input order.
@@ -224,11 +235,12 @@ class ClosedLoopSimulator(eqx.Module):
             x0 = x0[None]
         if x0.ndim != 2 or x0.shape[1] != self.plant.n_state:
             raise ValueError(f"x0 must have shape (B, {self.plant.n_state}), got {x0.shape}")
-        status, t_end, error, cost, min_z, x_end, states = self._fly(policy, x0)
+        status, t_end, error, cost, min_z, x_end, states, s_end = self._fly(policy, x0)
         times = (jnp.linspace(0.0, self.t_max, self.n_save, dtype=x0.dtype) if self.n_save
                  else jnp.zeros((0,), x0.dtype))
         return Flights(x0=x0, landed=status == FlightStatus.LANDED, status=status, t_end=t_end,
-                       landing_error=error, cost=cost, min_z=min_z, x_end=x_end, times=times, states=states)
+                       landing_error=error, cost=cost, min_z=min_z, x_end=x_end, times=times, states=states,
+                       controller_state=s_end)
 
 
 def fly(policy, x0: Float[ArrayLike, "B n"], plant: AbstractOptimalControlProblem, **options) -> Flights:

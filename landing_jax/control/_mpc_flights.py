@@ -93,4 +93,5 @@ def fly_mpc(
     return Flights(x0=jnp.asarray(x0), landed=jnp.asarray(status == FlightStatus.LANDED), status=jnp.asarray(status),
                    t_end=jnp.asarray(out["t_end"]), landing_error=jnp.asarray(out["landing_error"]),
                    cost=jnp.asarray(out["cost"]), min_z=jnp.asarray(out["min_z"]), x_end=jnp.asarray(x_end),
-                   times=jnp.zeros((0,)), states=jnp.zeros((rows, 0, 12)))
+                   times=jnp.zeros((0,)), states=jnp.zeros((rows, 0, 12)),
+                   controller_state=jnp.zeros((rows, 0)))

@@ -119,7 +119,7 @@ class LandingProblem(eqx.Module):
 
 class ExtremalCheck(eqx.Module):
     """Which rows the fast path solves once more, from library landings of another yaw-turn
-    class, to look for a cheaper extremal (docs/results.md, "Cost"): the kept one is the
+    class, to look for a cheaper extremal (docs/results.md, "The cheapest extremal"): the kept one is the
     cheapest verified extremal found.
 
     **Fields:**
