@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from bench_solver import interpolate_paths, load_problems  # noqa: E402
 
 from landing_jax.bvp import CollocationSolver  # noqa: E402
-from landing_jax.bvp import _collocation as colloc  # noqa: E402
-from landing_jax.bvp import _staircase as st  # noqa: E402
+from landing_jax.experimental import collocation as colloc  # noqa: E402
+from landing_jax.experimental import staircase as st  # noqa: E402
 from landing_jax.models import Quadrotor  # noqa: E402
 from landing_jax.ocp import LandingArgs, PontryaginBVP  # noqa: E402
 

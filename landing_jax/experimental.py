@@ -12,13 +12,17 @@ stability: these follow the internals).
 - `parse_rotated_yaw(text)`: the command line's `--rotated-yaw` (None, 'none' or radians).
 - `extra_solves(check, extremals, tf_pred)`: the rows the cheapest-extremal check solves again,
   and from which yaw-turn class of library landings.
+- `collocation`, `staircase`: the modules of the collocation residual and Jacobian, and of
+  the staircase LU factorisation (`experiments/profile_solver.py` times their kernels).
 """
 
+from .bvp import _collocation as collocation
+from .bvp import _staircase as staircase
 from .cli import _configured as configured
 from .cli import _rotated_yaw as parse_rotated_yaw
 from .cli import _use_host_devices as host_devices_from_environment
 from .pipeline._cascade import extra_solves
 from .pipeline._programs import programs_made, wait_for_background_compiles
 
-__all__ = ["configured", "extra_solves", "host_devices_from_environment", "parse_rotated_yaw", "programs_made",
-           "wait_for_background_compiles"]
+__all__ = ["collocation", "configured", "extra_solves", "host_devices_from_environment", "parse_rotated_yaw",
+           "programs_made", "staircase", "wait_for_background_compiles"]

@@ -16,8 +16,11 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from landing_jax.control import ClosedLoopSimulator, load_controller  # noqa: E402
-from landing_jax.control._cli import shipped_blend  # noqa: E402
+from landing_jax.control import (  # noqa: E402
+    ClosedLoopSimulator,
+    load_controller,
+    shipped_blend,
+)
 from landing_jax.data import load_dataset  # noqa: E402
 from landing_jax.models import Quadrotor  # noqa: E402
 

@@ -37,14 +37,15 @@ from landing_jax.cli import compilation_cache_dir  # noqa: E402
 jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
 
 from landing_jax.control import (  # noqa: E402
+    SHIPPED_BLEND,
     ClosedLoopSimulator,
     default_controller,
     default_value_feedback,
+    fly_mpc,
     load_controller,
+    shipped_blend,
     solve_states,
 )
-from landing_jax.control._cli import SHIPPED_BLEND, shipped_blend  # noqa: E402
-from landing_jax.control._mpc_flights import fly_mpc  # noqa: E402
 from landing_jax.data import load_dataset  # noqa: E402
 from landing_jax.models import Quadrotor, sample_initial_states  # noqa: E402
 

@@ -21,9 +21,17 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from landing_jax.control import ClosedLoopSimulator, load_controller, save_controller, solve_states  # noqa: E402
-from landing_jax.control._cli import shipped_blend  # noqa: E402
-from landing_jax.control._sampling import SamplingConfig, _train, choose_visited_states, pairs_of  # noqa: E402
+from landing_jax.control import (  # noqa: E402
+    ClosedLoopSimulator,
+    SamplingConfig,
+    choose_visited_states,
+    load_controller,
+    pairs_of,
+    save_controller,
+    shipped_blend,  # noqa: E402
+    solve_states,
+    train_round,
+)
 from landing_jax.models import Quadrotor, sample_initial_states  # noqa: E402
 
 
@@ -80,7 +88,7 @@ def main():
         folders += [work / f"round_{q}" / "starts", work / f"round_{q}" / "data"]
     t = time.perf_counter()
     pairs = pairs_of(folders + folders_new)
-    net, history = _train(pairs, config, r + 1, net, print)
+    net, history = train_round(pairs, config, r + 1, net, print)
     save_controller(here / "controller.eqx", net)
     np.savez(here / "fit.npz", train=np.asarray(history.train))
     (here / "pairs.txt").write_text(str(pairs["x"].shape[0]))

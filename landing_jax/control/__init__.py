@@ -3,6 +3,7 @@ path (the paper's section 4), feedback from a learned value function (its sectio
 learned state feedback trained by sampling the states its own closed loops visit (issue 25)."""
 
 from ._adaptive import MassAdaptiveFeedback
+from ._cli import SHIPPED_BLEND, shipped_blend
 from ._closed_loop import ClosedLoopSimulator, Flights, FlightStatus, flight_messages, fly
 from ._dataset import solve_states
 from ._dynamic import AbstractDynamicFeedback, StaticFeedback, as_dynamic
@@ -27,7 +28,9 @@ from ._mpc import (
     default_weights,
     reference_from_costates,
 )
+from ._mpc_flights import fly_mpc
 from ._network import LearnedFeedback, make_feedback_network, training_targets, with_terminal_regulator
+from ._sampling import SamplingConfig, choose_visited_states, pairs_of, train_controller, train_round
 from ._value_feedback import (
     TrainingHistory,
     ValueClosedLoop,
@@ -40,6 +43,14 @@ from ._value_feedback import (
 )
 
 __all__ = [
+    "SHIPPED_BLEND",
+    "SamplingConfig",
+    "choose_visited_states",
+    "fly_mpc",
+    "pairs_of",
+    "shipped_blend",
+    "train_controller",
+    "train_round",
     "AbstractDynamicFeedback",
     "MassAdaptiveFeedback",
     "StaticFeedback",

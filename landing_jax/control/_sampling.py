@@ -48,7 +48,7 @@ from ..data import generate_dataset, load_dataset, training_pairs
 from ..models import Quadrotor, sample_initial_states
 from ._closed_loop import ClosedLoopSimulator, FlightStatus
 from ._dataset import solve_states
-from ._fit import fit_feedback
+from ._fit import FitHistory, fit_feedback
 from ._io import load_controller, save_controller
 from ._network import LearnedFeedback, make_feedback_network, training_targets, with_terminal_regulator
 
@@ -200,7 +200,20 @@ def _visited_states(here: Path, net, simulator, config: SamplingConfig, r: int, 
     return chosen
 
 
-def _train(pairs, config: SamplingConfig, round_: int, previous: LearnedFeedback | None, log):
+def train_round(pairs: dict, config: SamplingConfig, round_: int, previous: LearnedFeedback | None,
+                log=print) -> tuple[LearnedFeedback, FitHistory]:
+    """Train the network of one sampling round, as `train_controller` does.
+
+    **Arguments:**
+    - `pairs`: the training pairs (`pairs_of`).
+    - `config`: the loop's configuration (network, epochs, seeds).
+    - `round_`: the round number (it seeds the initialisation and the batches).
+    - `previous`: the last round's network, trained on from its weights (`config.epochs_round`
+      epochs), or None for a new network (`config.epochs_first`).
+    - `log`: called with a progress line every 10 epochs.
+
+    **Returns:** (network, `FitHistory`).
+    """
     x = pairs["x"]
     targets = np.asarray(training_targets(pairs, config.output))
     key_init, key_fit = jax.random.split(jax.random.key(config.seed + 2000 + round_))
@@ -274,7 +287,7 @@ def train_controller(
             continue
         solved = start_fit = time.perf_counter()
         pairs = pairs_of(folders)
-        net, history = _train(pairs, config, r, net, log)
+        net, history = train_round(pairs, config, r, net, log)
         save_controller(controller_file, net)
         np.savez(here / "fit.npz", train=np.asarray(history.train))
         done = time.perf_counter()
