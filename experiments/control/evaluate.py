@@ -14,7 +14,11 @@ uses it), it
 3. reports per controller: landed %, and over the rows that landed (and whose optimum was
    solved) the closed-loop cost / optimal cost (mean, 99th percentile, max);
 4. with `--mass` also the plant 10% heavier and 10% lighter, with `--tight` the landed rate at
-   |g(x)| <= 0.01.
+   |g(x)| <= 0.01; with `--mass-optimal` the wrong-mass rows' cost ratios are taken against
+   the optimal landings of the wrong-mass plant itself (solved into OUT/optimal_<seed>_mass_<s>/).
+
+A controller name with the suffix `+adaptive` (e.g. `default+adaptive`) flies that feedback
+inside `MassAdaptiveFeedback` (it estimates the plant's mass online and scales its thrust).
 
 Writes OUT/evaluation.json (every number) and OUT/table.md (the table of docs/control.md), and
 prints the table.
@@ -36,9 +40,12 @@ from landing_jax.cli import compilation_cache_dir  # noqa: E402
 # the CLI's own cache: the solver's compiled programs are loaded, not compiled again
 jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
 
+import landing_jax  # noqa: E402
+from landing_jax import LandingProblem  # noqa: E402
 from landing_jax.control import (  # noqa: E402
     SHIPPED_BLEND,
     ClosedLoopSimulator,
+    MassAdaptiveFeedback,
     default_controller,
     default_value_feedback,
     fly_mpc,
@@ -50,9 +57,17 @@ from landing_jax.data import load_dataset  # noqa: E402
 from landing_jax.models import Quadrotor, sample_initial_states  # noqa: E402
 
 
-def optimal(out: Path, x0: np.ndarray, seed: int) -> dict:
-    folder = solve_states(out / f"optimal_{seed}", x0, seed=seed, chunk_size=256, progress=False,
-                          description=f"uniform S0, seed {seed}")
+def optimal(out: Path, x0: np.ndarray, seed: int, mass_scale: float = 1.0) -> dict:
+    if mass_scale == 1.0:
+        folder, solve_fn, what = out / f"optimal_{seed}", None, ""
+    else:
+        problem = LandingProblem(model=Quadrotor(mass=2.0 * mass_scale))
+        folder, what = out / f"optimal_{seed}_mass_{mass_scale}", f", plant mass x{mass_scale}"
+
+        def solve_fn(x):
+            return landing_jax.solve(x, problem)
+    folder = solve_states(folder, x0, seed=seed, chunk_size=256, progress=False, solve_fn=solve_fn,
+                          description=f"uniform S0, seed {seed}{what}")
     data = load_dataset(folder)
     return {"cost": np.where(data["success"], data["cost"], np.nan), "tf": data["tf"], "success": data["success"]}
 
@@ -95,6 +110,8 @@ def main():
     parser.add_argument("--blend", default=SHIPPED_BLEND,
                         help="terminal blend INNER:OUTER:QZ:QW given to every round's network ('none': its own)")
     parser.add_argument("--tight", action="store_true", help="also the landed rate at |g(x)| <= 0.01")
+    parser.add_argument("--mass-optimal", action="store_true",
+                        help="with --mass: cost ratios against the wrong-mass plant's own optimal landings")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -112,6 +129,16 @@ def main():
             names += [str(p) for p in rounds]
         else:
             names.append(name)
+    mass_opt = {}
+    if args.mass:
+        for scale in (1.1, 0.9):
+            if args.mass_optimal:
+                mass_opt[scale] = optimal(out, x0, args.seed, scale)
+                results[f"optimal_mass_{scale}"] = {"solved": int(mass_opt[scale]["success"].sum()),
+                                                    "cost_mean": float(np.nanmean(mass_opt[scale]["cost"]))}
+                print(f"optimal, mass x{scale}: {results[f'optimal_mass_{scale}']}", flush=True)
+            else:
+                mass_opt[scale] = opt
     summary_path = Path(args.work) / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     for name in names:
@@ -134,32 +161,37 @@ def main():
             print(name, json.dumps(entry), flush=True)
             results_path.write_text(json.dumps(results, indent=1))
             continue
-        if name == "default":
+        base, adaptive = name.removesuffix("+adaptive"), name.endswith("+adaptive")
+        if base == "default":
             policy = default_controller()
-        elif name == "value":
+        elif base == "value":
             policy = default_value_feedback().control
         else:
-            policy = load_controller(name)
-            if args.blend != "none" and name.endswith("controller.eqx"):
+            policy = load_controller(base)
+            if args.blend != "none" and base.endswith("controller.eqx"):
                 # a round's network with the shipped terminal blend (the loop's own flights used
                 # the blend of its configuration)
                 policy = shipped_blend(policy, args.blend)
+        if adaptive:
+            policy = MassAdaptiveFeedback(policy, Quadrotor())
         flights = fly(policy, x0)
         entry = stats(flights, opt["cost"])
         entry["seconds"] = flights["seconds"]
-        if name.endswith("controller.eqx"):
-            r = Path(name).parent.name[6:]
+        if base.endswith("controller.eqx"):
+            r = Path(base).parent.name[6:]
             entry["round"] = r
             entry["blend"] = args.blend
             entry["pairs"] = summary.get(r, {}).get("pairs")
-            if entry["pairs"] is None and (Path(name).parent / "pairs.txt").exists():
-                entry["pairs"] = int((Path(name).parent / "pairs.txt").read_text())
+            if entry["pairs"] is None and (Path(base).parent / "pairs.txt").exists():
+                entry["pairs"] = int((Path(base).parent / "pairs.txt").read_text())
         if args.tight:
             tight = fly(policy, x0, landing_tolerance=0.01)
             entry["tight"] = stats(tight, opt["cost"])
         if args.mass:
             for scale in (1.1, 0.9):
-                entry[f"mass_{scale}"] = stats(fly(policy, x0, plant=Quadrotor(mass=2.0 * scale)), opt["cost"])
+                entry[f"mass_{scale}"] = stats(fly(policy, x0, plant=Quadrotor(mass=2.0 * scale)),
+                                               mass_opt[scale]["cost"])
+                entry[f"mass_{scale}"]["ratio_against"] = "own plant" if args.mass_optimal else "nominal plant"
         results[name] = entry
         print(name, json.dumps(entry), flush=True)
         results_path.write_text(json.dumps(results, indent=1))
@@ -180,7 +212,7 @@ def markdown_table(results: dict) -> str:
              "| landed %, mass x0.9 | flight time [s] | trained on |",
              "|---|---|---|---|---|---|---|---|---|"]
     for name, e in results.items():
-        if name == "optimal":
+        if name.startswith("optimal"):
             continue
         label = f"round {e['round']}" if "round" in e else name
         data = f"{e['pairs']} pairs" if e.get("pairs") else ""
