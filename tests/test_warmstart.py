@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -345,3 +346,36 @@ def test_the_cheapest_extremal_check_replaces_a_costlier_first_branch():
     turn = x[:, -1, 8] - x[:, 0, 8]
     assert turn[0] < -6.0 and 1.5 < turn[1] < 2.5  # the branches the check found
     assert np.asarray(landing_jax.verify(kept).passed).all()
+
+
+def test_a_solve_from_the_extremal_itself_as_guess_returns_that_extremal(states):
+    # `LandingPipeline.from_guess` (for learned warm starts): given the solution's own (x,
+    # lambda) at the mesh nodes and its t_f, the strict solve returns the same extremal in a
+    # few Newton iterations; a row with a non-finite guess fails alone. The guess leaves the
+    # solution's adapted mesh for uniform nodes, so the costs agree to the discretisation's
+    # level (about 1e-7, as against the direct method), not to rounding.
+    from landing_jax.pipeline import LandingPipeline, default_execution, default_warm_start
+
+    problem = LandingProblem(n_times=LandingProblem().n_nodes)  # samples on the mesh's nodes
+    sol = landing_jax.solve(states[:2], problem)
+    assert sol.success.all()
+    y = np.concatenate([np.asarray(sol.x), np.asarray(sol.lam)], axis=-1)
+    x0 = np.concatenate([states[:2], states[:1]])
+    y = np.concatenate([y, np.full_like(y[:1], np.nan)])
+    tf = np.append(np.asarray(sol.tf), 20.0)
+    execution = default_execution()
+    pipeline = LandingPipeline(problem, default_warm_start(), execution.linear_solver, execution.compaction)
+
+    @eqx.filter_jit
+    def from_guess(pipe, x0, y, tf):
+        return pipe.conclude(x0, pipe.assess(pipe.refine(pipe.from_guess(x0, y, tf))))
+
+    again = from_guess(pipeline, jnp.asarray(x0), jnp.asarray(y), jnp.asarray(tf))
+    assert list(np.asarray(again.success)) == [True, True, False]
+    assert again.status[2] == Status.CONTINUATION_FAILED
+    np.testing.assert_allclose(again.cost[:2], sol.cost, rtol=1e-6)
+    np.testing.assert_allclose(again.tf[:2], sol.tf, rtol=1e-6)
+    np.testing.assert_allclose(again.lam[:2, 0], sol.lam[:, 0], rtol=1e-4, atol=1e-4)
+    assert np.all(np.asarray(again.iterations[:2]) <= 3)
+    with pytest.raises(ValueError, match="expected y"):
+        pipeline.from_guess(jnp.asarray(x0), jnp.asarray(y[:, :10]), jnp.asarray(tf))

@@ -6,6 +6,9 @@ Each stage is a method of `LandingPipeline`, a function of fixed-shape batches:
   landings (of the yaw-turn class `turn` asks for), turned to its initial yaw (an exact
   symmetry), continues them to x0 by the free-time warm march on `WarmStart.nodes` nodes, and
   solves the free-time problem strictly on `LandingProblem.n_nodes` nodes.
+- `from_guess(x0, y, tf) -> Candidates`: the fast path's strict solve from a given guess of
+  (x, lambda) and t_f per state (a learned warm start), without library or march. Not part of
+  the cascade: an entry for experiments with learned guesses.
 - `refine(c) -> Candidates`: the rows whose only fault is the error estimate, on a mesh of
   2N - 1 nodes; every row then on that mesh (`pad_candidates` does the same where no row
   needs it: the cascade runs this program only where some row does).
@@ -22,6 +25,8 @@ Each stage is a method of `LandingPipeline`, a function of fixed-shape batches:
 Nothing in a stage is differentiated but `conclude` (the inputs are stopped), and a bad row
 (NaN, |theta| near pi/2) is replaced by a harmless state and reported with its status.
 """
+
+import types
 
 import equinox as eqx
 import jax
@@ -194,6 +199,36 @@ class LandingPipeline(eqx.Module):
         zero_turn = jnp.zeros(k * batch, dtype)
         return self._final_solve(x0, in_status, guess, march.reached, cand_x0, guess.p[:, 0], zero_turn,
                                  cand_valid, march.iterations, march.steps, self.warm_final_solver)
+
+    def from_guess(self, x0: Float[Array, "B 12"], y: Float[Array, "B N 24"], tf: Float[Array, " B"]) -> Candidates:
+        """The fast path's strict free-time solve from a given guess per state, without a march:
+        for a learned warm start (a closed loop's path and a costate network's lambda along it,
+        `landing_jax.control.closed_loop_guess`).
+
+        **Arguments:**
+        - `x0`: (B, 12) initial states.
+        - `y`: (B, N, 24) the guess of (x, lambda) at N = `problem.n_nodes` nodes uniform in
+          tau = t / t_f. A row whose guess is not finite fails alone (CONTINUATION_FAILED).
+        - `tf`: (B,) the guess of t_f (positive).
+
+        **Returns:**
+        The `Candidates`, one per state, with a strict status each: `refine`, `assess` and
+        `conclude` take them on as they take those of `front`.
+        """
+        batch, dtype = x0.shape[0], x0.dtype
+        if y.shape != (batch, self.problem.n_nodes, 24) or tf.shape != (batch,):
+            raise ValueError(f"expected y ({batch}, {self.problem.n_nodes}, 24) and tf ({batch},), "
+                             f"got {y.shape} and {tf.shape}")
+        in_status, valid, _, safe_x0, _, _ = self._prepare(x0)
+        usable = valid & jnp.all(jnp.isfinite(y), axis=(1, 2)) & jnp.isfinite(tf) & (tf > 0)
+        # rows that are not solved still need finite values in the batch
+        y = jnp.where(usable[:, None, None], y, 0.0).astype(dtype)
+        tf = jnp.where(usable, tf, 1.0).astype(dtype)
+        tau = jnp.tile(jnp.linspace(0.0, 1.0, self.problem.n_nodes, dtype=dtype), (batch, 1))
+        guess = types.SimpleNamespace(tau=tau, y=y, p=tf[:, None])
+        zeros = jnp.zeros(batch, jnp.int32)
+        return self._final_solve(x0, in_status, guess, usable, safe_x0, tf, jnp.zeros(batch, dtype), valid,
+                                 zeros, zeros, self.warm_final_solver)
 
     def refine(self, c: Candidates) -> Candidates:
         """The (2N - 1)-node solve of the fast path's rows that need it (`_refine`)."""
