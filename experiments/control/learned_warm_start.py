@@ -90,6 +90,10 @@ def main():
                         help="WarmStart.refine_fraction of the solve from the guess (default: shipped)")
     parser.add_argument("--mesh-refinements", type=int, default=None,
                         help="WarmStart.mesh_refinements of the solve from the guess (default: shipped)")
+    parser.add_argument("--max-iterations", type=int, default=None,
+                        help="Newton iterations per mesh round of the solve from the guess (default: shipped, 20)")
+    parser.add_argument("--max-jacobians", type=int, default=None,
+                        help="Jacobian evaluations per mesh round of the solve from the guess (default: shipped, 8)")
     parser.add_argument("--resolution", type=float, default=0.05, help="the guess flights' save interval [s]")
     parser.add_argument("--rtol", type=float, default=1e-7, help="the guess flights' relative tolerance")
     args = parser.parse_args()
@@ -125,9 +129,16 @@ def main():
     lam = np.asarray(jax.vmap(jax.vmap(net.costate))(jnp.asarray(np.nan_to_num(guess["x"]))))
     y = np.concatenate([guess["x"], np.where(np.isfinite(guess["x"]), lam, np.nan)], axis=-1)
 
+    solver = pipeline.warm_final_solver
+    budget = {k: v for k, v in (("max_iterations", args.max_iterations), ("max_jacobians", args.max_jacobians))
+              if v is not None}
+    if budget:
+        solver = eqx.tree_at(lambda s: s.newton, solver, dataclasses.replace(solver.newton, **budget))
+    report["newton"] = repr(solver.newton)
+
     @eqx.filter_jit
     def from_guess(pipe, x0, y, tf):
-        c = pipe.from_guess(x0, y, tf)
+        c = pipe.from_guess(x0, y, tf, solver)
         return pipe.conclude(x0, pipe.assess(pipe.refine(c)))
 
     args_ = (pipeline, jnp.asarray(x0), jnp.asarray(y), jnp.asarray(guess["tf"]))

@@ -200,7 +200,8 @@ class LandingPipeline(eqx.Module):
         return self._final_solve(x0, in_status, guess, march.reached, cand_x0, guess.p[:, 0], zero_turn,
                                  cand_valid, march.iterations, march.steps, self.warm_final_solver)
 
-    def from_guess(self, x0: Float[Array, "B 12"], y: Float[Array, "B N 24"], tf: Float[Array, " B"]) -> Candidates:
+    def from_guess(self, x0: Float[Array, "B 12"], y: Float[Array, "B N 24"], tf: Float[Array, " B"],
+                   solver: CollocationSolver | None = None) -> Candidates:
         """The fast path's strict free-time solve from a given guess per state, without a march:
         for a learned warm start (a closed loop's path and a costate network's lambda along it,
         `landing_jax.control.closed_loop_guess`).
@@ -210,6 +211,7 @@ class LandingPipeline(eqx.Module):
         - `y`: (B, N, 24) the guess of (x, lambda) at N = `problem.n_nodes` nodes uniform in
           tau = t / t_f. A row whose guess is not finite fails alone (CONTINUATION_FAILED).
         - `tf`: (B,) the guess of t_f (positive).
+        - `solver`: the strict free-time solve (default: the fast path's, `warm_final_solver`).
 
         **Returns:**
         The `Candidates`, one per state, with a strict status each: `refine`, `assess` and
@@ -227,8 +229,9 @@ class LandingPipeline(eqx.Module):
         tau = jnp.tile(jnp.linspace(0.0, 1.0, self.problem.n_nodes, dtype=dtype), (batch, 1))
         guess = types.SimpleNamespace(tau=tau, y=y, p=tf[:, None])
         zeros = jnp.zeros(batch, jnp.int32)
+        solver = self.warm_final_solver if solver is None else solver
         return self._final_solve(x0, in_status, guess, usable, safe_x0, tf, jnp.zeros(batch, dtype), valid,
-                                 zeros, zeros, self.warm_final_solver)
+                                 zeros, zeros, solver)
 
     def refine(self, c: Candidates) -> Candidates:
         """The (2N - 1)-node solve of the fast path's rows that need it (`_refine`)."""
