@@ -301,6 +301,39 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
     assert np.unique(np.asarray(refined.tau[0])).size == 2 * n - 1
 
 
+def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds(states):
+    # One run of `refine` re-solves a fixed share of its rows (4 of 32); with more rows in need
+    # it runs again for the rest, so that a row's answer does not depend on its batch. Rows
+    # 5 and 6 come after five others in need: they are refined by the second run, and exactly
+    # as by a run where they are the only rows in need.
+    from landing_jax.pipeline import default_execution, default_warm_start
+    from landing_jax.pipeline._solve import Stages
+    from landing_jax.pipeline._stages import LandingPipeline
+
+    execution = default_execution()
+    pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
+    stages = Stages(pipeline, execution, jnp.float64)
+    rows = execution.rows
+    assert int(round(pipeline.warm.refine_fraction * rows)) < 7
+    x0 = np.full((rows, 12), np.nan)
+    x0[5:7] = states[:2]
+    front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
+                                     np.full(rows, stages.full_budget, np.int32))
+    assert np.all(np.asarray(front.status)[5:7] == Status.SUCCESS)
+
+    def marked(which):
+        status = np.asarray(front.status).copy()
+        status[which] = Status.TOLERANCE_NOT_MET
+        return dataclasses.replace(front, status=jnp.asarray(status))
+
+    crowded = stages._refine_every_row(marked(np.arange(7)))
+    alone = stages.programs["refine"](stages.search, marked([5, 6]))
+    assert np.all(np.asarray(crowded.status)[5:7] == Status.SUCCESS)
+    for a, b in zip(jax.tree.leaves(crowded), jax.tree.leaves(alone)):
+        if np.ndim(a) and np.shape(a)[0] == rows:
+            np.testing.assert_array_equal(np.asarray(a)[5:7], np.asarray(b)[5:7])
+
+
 def test_transformations_of_solve_take_the_fast_path_and_give_its_answers(states):
     # jit, vmap and grad run the same cascade on the concrete values (a host callback), so the
     # primal values are those of a plain call, fast path included; the gradient of each row's
