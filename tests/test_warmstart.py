@@ -302,10 +302,10 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
 
 
 def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds(states):
-    # One run of `refine` re-solves a fixed share of its rows (4 of 32); with more rows in need
-    # it runs again for the rest, so that a row's answer does not depend on its batch. Rows
-    # 5 and 6 come after five others in need: they are refined by the second run, and exactly
-    # as by a run where they are the only rows in need.
+    # `refine` re-solves a fixed share of its rows at a time (4 of 32); with more rows in need
+    # it goes on with the rest, so that a row's answer does not depend on its batch. Rows 5
+    # and 6 come after five others in need: they are refined in the second sub-batch, and
+    # exactly as where they are the only rows in need.
     from landing_jax.pipeline import default_execution, default_warm_start
     from landing_jax.pipeline._solve import Stages
     from landing_jax.pipeline._stages import LandingPipeline
@@ -326,7 +326,7 @@ def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds
         status[which] = Status.TOLERANCE_NOT_MET
         return dataclasses.replace(front, status=jnp.asarray(status))
 
-    crowded = stages._refine_every_row(marked(np.arange(7)))
+    crowded = stages.programs["refine"](stages.search, marked(np.arange(7)))
     alone = stages.programs["refine"](stages.search, marked([5, 6]))
     assert np.all(np.asarray(crowded.status)[5:7] == Status.SUCCESS)
     for a, b in zip(jax.tree.leaves(crowded), jax.tree.leaves(alone)):

@@ -64,17 +64,6 @@ def _shard(fn, mesh):
     return sharded
 
 
-def _take_rows(a, b, rows, n_rows: int):
-    """`a` with its rows `rows` taken from `b` (NumPy); leaves without `n_rows` candidate rows
-    (x0 and the input status, one per state) kept."""
-    a = np.asarray(a)
-    if a.ndim == 0 or a.shape[0] != n_rows:
-        return a
-    a = a.copy()
-    a[rows] = np.asarray(b)[rows]
-    return a
-
-
 def _pad_candidates_np(c: Candidates) -> Candidates:
     """`pad_candidates` on the host (no program): the first node repeated to 2N - 1 nodes."""
     n = c.tau.shape[1]
@@ -136,34 +125,10 @@ class Stages:
     def warm(self, x0, turn, budget) -> Extremals:
         c = self.programs["front"](self.search, x0, turn, budget)
         if self.pipeline.warm.refine_fraction > 0 and np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET):
-            c = self._refine_every_row(c)
+            c = self.programs["refine"](self.search, c)
         else:  # the same result as `refine` where no row needs it, without its program
             c = _pad_candidates_np(c)
         return self.programs["assess"](self.search, c)
-
-    def _refine_every_row(self, c: Candidates) -> Candidates:
-        """`refine` until every row that needs it has had its (2N - 1)-node solve.
-
-        One run of the program re-solves the first `refine_fraction` of the rows that need it
-        (a static sub-batch). If more need it, the program runs again on the same candidates
-        with the rows already done marked as not needing it, and their rows are taken from the
-        later run: so a row is refined whatever the other rows of its program need, and its
-        answer does not depend on its batch (each row's solve is independent of the others')."""
-        status = np.asarray(c.status)
-        needs = np.flatnonzero(status == Status.TOLERANCE_NOT_MET)
-        share = max(1, int(round(self.pipeline.warm.refine_fraction * status.shape[0])))
-        out = self.programs["refine"](self.search, c)
-        done = needs[:share]
-        while done.size < needs.size:
-            rest = needs[done.size:]
-            # the rows done, and every other row, read as not needing it (any status but that)
-            marked = np.where(np.isin(np.arange(status.size), rest), status, Status.MAX_ITERATIONS)
-            marked = marked.astype(status.dtype)
-            again = self.programs["refine"](self.search, dataclasses.replace(c, status=jnp.asarray(marked)))
-            rows = rest[:share]
-            out = jax.tree.map(lambda a, b: _take_rows(a, b, rows, status.size), out, again)
-            done = np.concatenate([done, rows])
-        return out
 
     def full(self, x0) -> Extremals:
         return self.programs["full"](self.search, x0)

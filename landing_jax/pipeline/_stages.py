@@ -305,33 +305,45 @@ class LandingPipeline(eqx.Module):
 
     def _refine(self, c: Candidates, final_solver: CollocationSolver, refine_fraction: float) -> Candidates:
         """Re-solve on a mesh of 2N - 1 nodes the candidates whose only fault is the error
-        estimate (a sub-batch of `refine_fraction` of the rows), and put every candidate on
-        that mesh (`pad_candidates`). Without rows that need it the solve changes nothing, so
-        `pad_candidates` alone gives the same result."""
+        estimate, and put every candidate on that mesh (`pad_candidates`). Without rows that
+        need it the solve changes nothing, so `pad_candidates` alone gives the same result.
+
+        The solve runs on a sub-batch of `refine_fraction` of the rows (static shapes), again
+        and again until every row that needs it has had it: a row is refined whatever the other
+        rows of its batch need, so its answer does not depend on them (each row's solve is
+        independent of the others')."""
         padded = pad_candidates(c)
         if refine_fraction <= 0:
             return padded
         *_, this = self._prepare(c.x0)
         free = _free_bvp(this.problem.model)
-        sub_batch = int(round(refine_fraction * c.status.shape[0]))
-        # Paths whose only fault is the error estimate get a second solve on a mesh of 2N - 1
-        # nodes (each interval halved), in a compacted sub-batch: static shapes.
+        sub_batch = max(1, int(round(refine_fraction * c.status.shape[0])))
+
+        def one_sub_batch(carry):
+            out, waiting = carry
+            # the first sub_batch rows still waiting (a compacted sub-batch)
+            idx = jnp.argsort(~waiting, stable=True)[:sub_batch]
+            todo = waiting[idx]
+            fine_tau = jax.vmap(_halve_intervals)(c.tau[idx])
+            fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(c.tau[idx], c.y[idx], c.f[idx],
+                                                                                  fine_tau)
+            sub_args = LandingArgs(c.march_x0[idx], c.cand_tf[idx])
+            fine = require_positive_final_time(final_solver.solve(free, fine_tau, fine_y, c.p[idx], sub_args,
+                                                                  active=todo))
+            better = todo & fine.success
+            rows = lambda coarse, refined: coarse.at[idx].set(where_batch(better, refined, coarse[idx]))
+            out = eqx.tree_at(
+                lambda c: (c.tau, c.y, c.f, c.p, c.status, c.error, c.iterations),
+                out,
+                (rows(out.tau, fine.tau), rows(out.y, fine.y), rows(out.f, fine.f), rows(out.p, fine.p),
+                 rows(out.status, fine.status.astype(jnp.int32)), rows(out.error, fine.error),
+                 out.iterations.at[idx].add(jnp.where(better, fine.iterations, 0))),
+            )
+            return out, waiting.at[idx].set(False)
+
         needs = c.status == Status.TOLERANCE_NOT_MET
-        idx = jnp.argsort(~needs, stable=True)[: max(1, sub_batch)]
-        fine_tau = jax.vmap(_halve_intervals)(c.tau[idx])
-        fine_y = jax.vmap(lambda t, y, f, u: hermite_evaluate(t, y, f, u)[0])(c.tau[idx], c.y[idx], c.f[idx], fine_tau)
-        sub_args = LandingArgs(c.march_x0[idx], c.cand_tf[idx])
-        fine = final_solver.solve(free, fine_tau, fine_y, c.p[idx], sub_args, active=needs[idx])
-        fine = require_positive_final_time(fine)
-        better = needs[idx] & fine.success
-        rows = lambda coarse, refined: coarse.at[idx].set(where_batch(better, refined, coarse[idx]))
-        return eqx.tree_at(
-            lambda c: (c.tau, c.y, c.f, c.p, c.status, c.error, c.iterations),
-            padded,
-            (rows(padded.tau, fine.tau), rows(padded.y, fine.y), rows(padded.f, fine.f),
-             rows(padded.p, fine.p), rows(padded.status, fine.status.astype(jnp.int32)),
-             rows(padded.error, fine.error), padded.iterations.at[idx].add(jnp.where(better, fine.iterations, 0))),
-        )
+        out, _ = jax.lax.while_loop(lambda carry: jnp.any(carry[1]), one_sub_batch, (padded, needs))
+        return out
 
     def _assess(self, c: Candidates, fast: bool) -> "Extremals":
         """Strict checks of every candidate (turned back to x0's axes) and the cheapest verified
