@@ -29,7 +29,7 @@ from collections.abc import Callable
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from ..models import Quadrotor
 from ._dynamic import AbstractDynamicFeedback
@@ -62,10 +62,11 @@ class MassAdaptiveFeedback(AbstractDynamicFeedback):
         beta_model = 1.0 / self.model.mass
         return beta_model / jnp.clip(s[1], 0.5 * beta_model, 2.0 * beta_model)
 
-    def estimated_mass(self, s: Float[Array, "*batch 2"]) -> Float[Array, "*batch"]:
+    @staticmethod
+    def estimated_mass(s: Float[ArrayLike, "*batch 2"]) -> Float[Array, "*batch"]:
         """Return the plant's mass as the controller estimates it, 1 / beta_hat (e.g. of
         `Flights.controller_state`)."""
-        return 1.0 / s[..., 1]
+        return 1.0 / jnp.asarray(s)[..., 1]
 
     def control(self, x: Float[Array, " 12"], s: Float[Array, " 2"]) -> Float[Array, " 4"]:
         u = self.feedback(x)

@@ -126,7 +126,9 @@ def _cmd_closed_loop(args) -> int:
     out["reason"] = flight_messages(out["status"])
     if args.adapt_mass:
         # the controller's own estimate of the plant's mass when the flight stopped
-        out["estimated_mass"] = 1.0 / np.asarray(flights.controller_state)[:, 1]
+        from ._adaptive import MassAdaptiveFeedback
+
+        out["estimated_mass"] = np.asarray(MassAdaptiveFeedback.estimated_mass(flights.controller_state))
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     _atomic(path, lambda f: np.savez(f, **out))

@@ -24,6 +24,7 @@ def closed_loop_guess(
     n_times: int = 100,
     plant: Quadrotor | None = None,
     resolution: float = 0.05,
+    t_max: float = 60.0,
     **options,
 ) -> dict[str, np.ndarray]:
     """Return the closed loop of `controller` from each row of x0 on n_times uniform times.
@@ -35,13 +36,13 @@ def closed_loop_guess(
     - `plant`: the simulated quadrotor (default `Quadrotor()`).
     - `resolution`: the flight is saved every this many seconds [s], then interpolated
       linearly onto the uniform times (a cubic would be finer; the solver refines anyway).
+    - `t_max`: the flights' time limit [s].
     - `options`: for `ClosedLoopSimulator` (e.g. a looser `rtol`: a guess needs no accuracy).
 
     **Returns:** a dict of NumPy arrays: `t` (B, n_times), `x` (B, n_times, 12), `lam`
     (B, n_times, 12) (NaN for a control network), `tf` (B,) the landing time and `landed` (B,);
     the rows that did not land have NaN paths.
     """
-    t_max = options.pop("t_max", 60.0)
     simulator = ClosedLoopSimulator(Quadrotor() if plant is None else plant, t_max=t_max,
                                     n_save=int(round(t_max / resolution)) + 1, **options)
     flights = simulator(controller, x0)
