@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import threading
 import warnings
 from pathlib import Path
 
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 
 from landing_jax.pipeline import CacheWarning, cache_dir
-from landing_jax.pipeline._programs import Program, program
+from landing_jax.pipeline._programs import Program, compile_in_background, program, wait_for_background_compiles
 
 
 class Scale(eqx.Module):
@@ -185,3 +186,27 @@ def test_a_program_compiled_under_the_users_jax_cache_loads_and_runs_in_the_next
         assert again[:2] == ["compiled", "warned"]
         assert _run_fusions(second, "")[:2] == ["cache", "quiet"]  # the entry was replaced
     assert again[2] == reference[2]
+
+
+def test_a_call_does_not_wait_on_a_compile_it_does_not_run(tmp_path):
+    # Every `solve` hands its programs to the background compiler again; one of them still
+    # compiling there must not hold up the call (a single state waited 28 s on `full`).
+    entered, release, done = threading.Event(), threading.Event(), threading.Event()
+
+    def slow(m, x):  # traced once, at its compile: holds the compile in progress
+        entered.set()
+        release.wait(60)
+        return (m.factor * x,)
+
+    prog = program(f"slow-{os.getpid()}-{id(tmp_path)}", slow, (Scale(2.0), np.zeros(3)), cache=tmp_path)
+    compile_in_background([prog])
+    assert entered.wait(60)
+    again = threading.Thread(target=lambda: (compile_in_background([prog]), done.set()))
+    again.start()
+    returned = done.wait(10)
+    release.set()
+    again.join(60)
+    assert returned, "compile_in_background waited for a compile in progress"
+    wait_for_background_compiles()
+    (out,) = prog(Scale(2.0), np.ones(3))
+    np.testing.assert_array_equal(out, 2.0 * np.ones(3))

@@ -362,12 +362,16 @@ def compile_in_background(programs) -> None:
     others compiled, in order, in daemon threads. A later call that needs one waits only for
     what is left of its compilation (`Program.compile` holds a lock), and one that needs none
     does not wait at all."""
-    programs = [prog for prog in programs if not prog.load()]
+    # Only programs not handed to the queue before are loaded here: `load` takes the program's
+    # lock, which a background compile holds, so loading one being compiled would make every
+    # later call wait for that compile, needed or not (a single state waited 28 s on `full`).
     with _REGISTRY_LOCK:
-        for prog in programs:
-            if prog.key not in _STARTED and prog._compiled is None:
-                _STARTED.add(prog.key)
-                _QUEUE.put(prog)
+        fresh = [prog for prog in programs if prog.key not in _STARTED and prog._compiled is None]
+        _STARTED.update(prog.key for prog in fresh)
+    fresh = [prog for prog in fresh if not prog.load()]
+    with _REGISTRY_LOCK:
+        for prog in fresh:
+            _QUEUE.put(prog)
         if not _WORKERS:
             atexit.register(_finish_compiles)
         while len(_WORKERS) < COMPILE_THREADS:
