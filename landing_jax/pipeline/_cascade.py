@@ -10,9 +10,10 @@ This is host-side orchestration between compiled programs (`_programs`), on conc
 2. the cheapest-extremal check (`WarmStart.check`, `extra_solves`): rows whose extremal may
    not be the cheapest are solved again from library landings of another yaw-turn class,
    gathered into the same sub-batches; the cheaper verified extremal is kept;
-3. the full pipeline (`full`) on the rows the fast path failed (other than bad input), in
-   sub-batches of `Execution.fallback_rows`: so reliability cannot fall below the full
-   pipeline's, and each row says which path solved it (`Extremals.fast`).
+3. the full pipeline (`full`) on the rows the fast path failed (other than bad input), and,
+   per `ExtremalCheck.outside`, on the rows outside S0, in sub-batches of
+   `Execution.fallback_rows`, the cheaper verified extremal kept: so reliability cannot fall
+   below the full pipeline's, and each row says which path solved it (`Extremals.fast`).
 
 The result is one `Extremals` per row, from which `conclude` makes the `LandingSolution`.
 """
@@ -21,6 +22,7 @@ import numpy as np
 
 from .._concurrent import map_concurrently
 from .._status import Status
+from ..models.quadrotor import in_initial_set
 from ..warmstart import TurnClass
 from ._stages import Extremals
 
@@ -120,11 +122,17 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray) -> 
 
 def cascade(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray, fast: bool) -> dict:
     """The extremals of x0 (B, 12) as a dict of NumPy arrays (the fields of `Extremals`): the
-    fast path where `fast`, then the full pipeline on the rows it failed (all rows otherwise)."""
+    fast path where `fast`, then the full pipeline on the rows it failed and (per the check)
+    those outside S0, the cheaper verified extremal kept (all rows by the full pipeline
+    otherwise)."""
     if not fast:
         return run_chunks(stages.full, x0, stages.fallback_rows, execution.workers)
     e = fast_path(stages, x0, execution, check, tf_pred)
-    redo = np.flatnonzero((e["status"] != Status.SUCCESS) & ~np.isin(e["status"], BAD_INPUT))
+    bad = np.isin(e["status"], BAD_INPUT)
+    redo = (e["status"] != Status.SUCCESS) & ~bad
+    if check is not None and check.outside:
+        redo |= ~bad & ~np.asarray(in_initial_set(np.nan_to_num(x0)))
+    redo = np.flatnonzero(redo)
     if redo.size:
         slow = run_chunks(stages.full, x0[redo], stages.fallback_rows, execution.workers)
         keep_cheaper(e, redo, slow)

@@ -130,11 +130,16 @@ class ExtremalCheck(eqx.Module):
       often lands sooner than the one found.
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
+    - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
+      landings (all from S0) are far, are solved by the full pipeline too: its homotopies from
+      the origin find branches there that the warm starts miss (5.9% cheaper on one state).
+      It costs only such rows' time.
     """
 
     turn: float | None = eqx.field(static=True, default=2.0)
     tf_margin: float | None = eqx.field(static=True, default=0.15)
     trials: int = eqx.field(static=True, default=16)
+    outside: bool = eqx.field(static=True, default=True)
 
 
 class WarmStart(eqx.Module):
