@@ -126,8 +126,11 @@ class ExtremalCheck(eqx.Module):
     - `turn`: rows whose extremal turns by more than this in yaw (rad) are solved again from
       the landings that turn the other way (mirror branches compete where the turn is large).
     - `tf_margin`: rows whose t_f exceeds the t_f predictor's by more than this (s) are solved
-      again from the landings of the yaw-turn class their extremal is not in: a cheaper branch
-      often lands sooner than the one found.
+      again from the landings of the yaw-turn classes their extremal is not in: a cheaper branch
+      lands sooner than the one found (the cost counts t_f), and the predictor, fitted to the
+      cheapest landings, says how soon. 0: every row that lands later than predicted (about
+      half); 0.15 missed 2 and 8 rows of 1000 on fresh seeds where 0 missed 1 and 4
+      (docs/results.md, "The cheapest extremal").
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
@@ -137,7 +140,7 @@ class ExtremalCheck(eqx.Module):
     """
 
     turn: float | None = eqx.field(static=True, default=2.0)
-    tf_margin: float | None = eqx.field(static=True, default=0.15)
+    tf_margin: float | None = eqx.field(static=True, default=0.0)
     trials: int = eqx.field(static=True, default=16)
     outside: bool = eqx.field(static=True, default=True)
 

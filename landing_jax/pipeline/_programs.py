@@ -302,7 +302,7 @@ def program(name: str, fn: Callable, args: tuple, result: Callable = tuple, cach
         return _PROGRAMS.setdefault(new.key, new)
 
 
-_QUEUE: "queue.Queue[Program]" = queue.Queue()
+_QUEUE: "queue.Queue[tuple[Program, bool]]" = queue.Queue()  # (program, compile it at low priority)
 _STARTED: set = set()
 _WORKERS: list = []
 #: Threads that compile in the background. One: the programs every call needs come first in
@@ -318,9 +318,28 @@ _QUEUE_IDLE = threading.Event()
 _QUEUE_IDLE.set()
 
 
+def _lower_priority() -> None:
+    """Give this thread (and the threads its compiles start) a lower CPU priority, for good (an
+    unprivileged thread cannot raise it again): a call that runs programs then keeps the cores
+    it needs while a stage compiles ahead in the background. On Linux the nice value is per
+    thread; elsewhere this does nothing."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BACKGROUND_NICE)
+    except (AttributeError, OSError):
+        pass
+
+
+#: The nice value of the background compile threads (see `_lower_priority`).
+BACKGROUND_NICE = 10
+
+
 def _compile_forever():
+    lowered = False
     while True:
-        prog = _QUEUE.get()
+        prog, ahead = _QUEUE.get()
+        if ahead and not lowered:
+            _lower_priority()
+            lowered = True
         with _REGISTRY_LOCK:
             _BUSY[0] += 1
             _QUEUE_IDLE.clear()
@@ -357,21 +376,23 @@ def wait_for_background_compiles() -> None:
         time.sleep(0.05)
 
 
-def compile_in_background(programs) -> None:
-    """Make every one of `programs` ready: those the disk cache holds are loaded here, the
-    others compiled, in order, in daemon threads. A later call that needs one waits only for
-    what is left of its compilation (`Program.compile` holds a lock), and one that needs none
-    does not wait at all."""
+def compile_in_background(programs, ahead=()) -> None:
+    """Make every one of `programs`, then of `ahead`, ready: those the disk cache holds are
+    loaded here, the others compiled, in order, in daemon threads; `ahead` (programs a call
+    may need later) at a lower CPU priority, so that the calls running meanwhile keep the
+    cores. A later call that needs one waits only for what is left of its compilation
+    (`Program.compile` holds a lock), and one that needs none does not wait at all."""
+    order = [(prog, False) for prog in programs] + [(prog, True) for prog in ahead]
     # Only programs not handed to the queue before are loaded here: `load` takes the program's
     # lock, which a background compile holds, so loading one being compiled would make every
     # later call wait for that compile, needed or not (a single state waited 28 s on `full`).
     with _REGISTRY_LOCK:
-        fresh = [prog for prog in programs if prog.key not in _STARTED and prog._compiled is None]
-        _STARTED.update(prog.key for prog in fresh)
-    fresh = [prog for prog in fresh if not prog.load()]
+        fresh = [(prog, a) for prog, a in order if prog.key not in _STARTED and prog._compiled is None]
+        _STARTED.update(prog.key for prog, _ in fresh)
+    fresh = [(prog, a) for prog, a in fresh if not prog.load()]
     with _REGISTRY_LOCK:
-        for prog in fresh:
-            _QUEUE.put(prog)
+        for item in fresh:
+            _QUEUE.put(item)
         if not _WORKERS:
             atexit.register(_finish_compiles)
         while len(_WORKERS) < COMPILE_THREADS:

@@ -119,8 +119,11 @@ class Stages:
         self.full_budget = pipeline.warm.march.full_budget(pipeline.warm.attempts)
 
     def start(self):
-        """Compile (or load) every program in the background, those every call needs first."""
-        compile_in_background(self.programs.values())
+        """Compile (or load) every program in the background: those every call needs first,
+        then, at a lower priority, the finer-mesh stage and the full pipeline."""
+        later = ("refine", "full")
+        compile_in_background([p for k, p in self.programs.items() if k not in later],
+                              [p for k, p in self.programs.items() if k in later])
 
     def warm(self, x0, turn, budget) -> Extremals:
         c = self.programs["front"](self.search, x0, turn, budget)
