@@ -210,3 +210,34 @@ def test_a_call_does_not_wait_on_a_compile_it_does_not_run(tmp_path):
     wait_for_background_compiles()
     (out,) = prog(Scale(2.0), np.ones(3))
     np.testing.assert_array_equal(out, 2.0 * np.ones(3))
+
+
+def test_a_program_needed_later_is_loaded_from_the_cache_when_first_called(tmp_path):
+    # A first landing does not wait for loading the stages it may never run.
+    _program(tmp_path, name="later")(Scale(3.0), np.zeros(5))  # compiled, stored
+    again = _program(tmp_path, name="later")
+    compile_in_background([], [again])
+    assert again.source is None  # neither loaded nor queued for compiling
+    (out,) = again(Scale(2.0), np.arange(5.0))
+    assert again.source == "cache"
+    np.testing.assert_array_equal(out, 2.0 * np.arange(5.0) ** 2)
+
+
+def test_a_load_waits_while_a_program_runs():
+    from landing_jax.pipeline._programs import _RunsOrALoad
+
+    guard, loaded, events = _RunsOrALoad(), threading.Event(), []
+
+    def load():
+        with guard.loading():
+            events.append("load")
+        loaded.set()
+
+    with guard.running():
+        thread = threading.Thread(target=load)
+        thread.start()
+        assert not loaded.wait(0.5)  # the load waits for the run
+        events.append("run ends")
+    assert loaded.wait(10)
+    thread.join(10)
+    assert events == ["run ends", "load"]

@@ -25,6 +25,7 @@ turns it off.
 """
 
 import atexit
+import contextlib
 import functools
 import hashlib
 import os
@@ -120,6 +121,49 @@ def _register_handlers() -> None:
     jax.jit(jnp.linalg.solve).lower(np.eye(2), np.ones(2))
 
 
+class _RunsOrALoad:
+    """Executables run at once in several threads, but deserializing one while another runs
+    crashes jaxlib (0.10): runs share this guard, and a load holds it alone (a reader-writer
+    lock; a waiting load goes before new runs, so that two busy threads cannot starve it)."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._running = 0
+        self._loading = False
+        self._waiting = 0
+
+    @contextlib.contextmanager
+    def running(self):
+        with self._cond:
+            while self._loading or self._waiting:
+                self._cond.wait()
+            self._running += 1
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._running -= 1
+                self._cond.notify_all()
+
+    @contextlib.contextmanager
+    def loading(self):
+        with self._cond:
+            self._waiting += 1
+            while self._loading or self._running:
+                self._cond.wait()
+            self._waiting -= 1
+            self._loading = True
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._loading = False
+                self._cond.notify_all()
+
+
+_GUARD = _RunsOrALoad()
+
+
 class Program:
     """One stage, `fn(*args)`, compiled ahead of time for the shapes of `args`.
 
@@ -175,11 +219,15 @@ class Program:
     def _path(self) -> Path | None:
         return None if self._cache is None else self._cache / "programs" / f"{self.name}-{self.key}.bin"
 
+    def cached(self) -> bool:
+        """Whether the disk cache holds an entry for this program (not checked until loaded)."""
+        path = self._path()
+        return path is not None and path.exists()
+
     def load(self) -> bool:
         """Load the executable from the disk cache, if it holds a valid entry; return whether
-        the program is ready. Call it from the thread that runs programs: deserializing an
-        executable while another thread runs one crashes jaxlib (0.10), and loading takes a
-        fraction of a second."""
+        the program is ready. Safe from any thread: deserializing waits until no program runs
+        (`_GUARD`: one running meanwhile crashes jaxlib 0.10); it takes a fraction of a second."""
         with self._lock:
             if self._compiled is None:
                 path = self._path()
@@ -216,7 +264,8 @@ class Program:
                 version, payload, in_tree, out_tree = pickle.load(fh)
             if version != _FORMAT:
                 raise ValueError(f"format {version}")
-            return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+            with _GUARD.loading():
+                return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
         except Exception as error:  # noqa: BLE001 - any bad entry is recompiled
             _warn_once(f"landing_jax: ignoring the cached program {path.name} ({type(error).__name__}: "
                        f"{error}); compiling it again")
@@ -240,7 +289,7 @@ class Program:
         self.compile()
         inputs = self._inputs(args)
         try:
-            out = self._compiled(*inputs)
+            out = self._run(inputs)
         except jax.errors.JaxRuntimeError as error:
             # An entry that loads but lacks a function (one serialized from an executable that
             # was itself deserialized) fails only when run: compile it again, once.
@@ -252,8 +301,14 @@ class Program:
                 self._compiled = None
                 self._path().unlink(missing_ok=True)
             self.compile()
-            out = self._compiled(*inputs)
+            out = self._run(inputs)
         return self._result(tuple(out))
+
+    def _run(self, inputs):
+        # Finished inside the guard: JAX dispatches asynchronously, and a load must not start
+        # while this executable still runs.
+        with _GUARD.running():
+            return jax.block_until_ready(self._compiled(*inputs))
 
 
 def _without_jax_cache():
@@ -377,11 +432,13 @@ def wait_for_background_compiles() -> None:
 
 
 def compile_in_background(programs, ahead=()) -> None:
-    """Make every one of `programs`, then of `ahead`, ready: those the disk cache holds are
-    loaded here, the others compiled, in order, in daemon threads; `ahead` (programs a call
-    may need later) at a lower CPU priority, so that the calls running meanwhile keep the
-    cores. A later call that needs one waits only for what is left of its compilation
-    (`Program.compile` holds a lock), and one that needs none does not wait at all."""
+    """Make every one of `programs`, then of `ahead`, ready: `programs` the disk cache holds
+    are loaded here, `ahead` (programs a call may need later) that it holds are loaded when a
+    call first needs one (a first landing need not wait for them), and the others are
+    compiled, in order, in daemon threads, `ahead` at a lower CPU priority, so that the calls
+    running meanwhile keep the cores. A later call that needs one waits only for what is left
+    of its compilation (`Program.compile` holds a lock), and one that needs none does not wait
+    at all."""
     order = [(prog, False) for prog in programs] + [(prog, True) for prog in ahead]
     # Only programs not handed to the queue before are loaded here: `load` takes the program's
     # lock, which a background compile holds, so loading one being compiled would make every
@@ -389,7 +446,7 @@ def compile_in_background(programs, ahead=()) -> None:
     with _REGISTRY_LOCK:
         fresh = [(prog, a) for prog, a in order if prog.key not in _STARTED and prog._compiled is None]
         _STARTED.update(prog.key for prog, _ in fresh)
-    fresh = [(prog, a) for prog, a in fresh if not prog.load()]
+    fresh = [(prog, a) for prog, a in fresh if not (prog.cached() if a else prog.load())]
     with _REGISTRY_LOCK:
         for item in fresh:
             _QUEUE.put(item)
