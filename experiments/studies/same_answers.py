@@ -12,7 +12,8 @@
 landing_jax on the path: `old` is the old version's `solve` on the whole batch, `old32` the same
 in calls of 32 rows (the size of this version's programs), `oldrule` this version with the old
 version's check (`ExtremalCheck(turn=1.0, tf_margin=None)`: the other-way solve from 1 rad, no
-t_f margin), `shipped` this version as shipped. `compare A B` counts the rows whose costs agree
+t_f margin), `shipped` this version as shipped; `first` and `oldfirst` the first fast-path
+solve alone, without the check (this version) or the other-way solve (the old one). `compare A B` counts the rows whose costs agree
 to 1e-12 ... 1e-4 (relative) and lists those that differ by more than 1e-6, with the sign.
 """
 
@@ -34,6 +35,12 @@ def solve(way: str, out: str) -> None:
     start = time.perf_counter()
     if way == "old":
         parts = [landing_jax.solve(x0)]
+    elif way == "oldfirst":  # the old version's first fast-path solve alone (no other-way solve)
+        parts = [landing_jax.solve(x0, warm_other_way=1e9)]
+    elif way == "first":  # this version's first fast-path solve alone (no check)
+        from landing_jax import WarmStart
+
+        parts = [landing_jax.solve(x0, warm_start=WarmStart(check=None))]
     elif way == "old32":
         parts = [landing_jax.solve(x0[i:i + 32]) for i in range(0, len(x0), 32)]
     else:
@@ -62,7 +69,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("solve")
-    p.add_argument("--way", required=True, choices=["old", "old32", "oldrule", "shipped"])
+    p.add_argument("--way", required=True, choices=["old", "old32", "oldfirst", "oldrule", "shipped", "first"])
     p.add_argument("--out", required=True)
     p = sub.add_parser("compare")
     p.add_argument("a")
