@@ -13,8 +13,9 @@ landing_jax on the path: `old` is the old version's `solve` on the whole batch, 
 in calls of 32 rows (the size of this version's programs), `oldrule` this version with the old
 version's check (`ExtremalCheck(turn=1.0, tf_margin=None)`: the other-way solve from 1 rad, no
 t_f margin), `shipped` this version as shipped; `first` and `oldfirst` the first fast-path
-solve alone, without the check (this version) or the other-way solve (the old one). `compare A B` counts the rows whose costs agree
-to 1e-12 ... 1e-4 (relative) and lists those that differ by more than 1e-6, with the sign.
+solve alone, without the check (this version) or the other-way solve (the old one).
+`compare A B` counts the rows whose costs agree to 1e-12 ... 1e-4 (relative) and lists those
+that differ by more than 1e-6, with the sign.
 """
 
 import argparse
