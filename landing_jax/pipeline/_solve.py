@@ -120,8 +120,9 @@ class Stages:
 
     def start(self):
         """Compile (or load) every program in the background: those every call needs first,
-        then, at a lower priority, the finer-mesh stage and the full pipeline."""
-        later = ("refine", "full")
+        then, at a lower priority, the finer-mesh stage and (behind the fast path) the full
+        pipeline."""
+        later = ("refine", "full") if self.pipeline.warm.library is not None else ()
         compile_in_background([p for k, p in self.programs.items() if k not in later],
                               [p for k, p in self.programs.items() if k in later])
 
