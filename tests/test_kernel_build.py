@@ -39,10 +39,11 @@ def _sha256(path: Path) -> str:
 
 @pytest.fixture
 def tree(tmp_path) -> Path:
-    """A source tree of landing_jax with the kernels' source and build script, no library."""
+    """A source tree of landing_jax with the kernels' source and build scripts, no library."""
     root = tmp_path / "project"
     (root / BVP).mkdir(parents=True)
-    shutil.copy(ROOT / BVP / "_staircase_kernel.cc", root / BVP)
+    for name in ("_staircase_kernel.cc", "_kernel_build.py"):
+        shutil.copy(ROOT / BVP / name, root / BVP)
     for name in ("hatch_build.py", "pyproject.toml"):
         shutil.copy(ROOT / name, root)
     return root
@@ -124,9 +125,10 @@ def load_from(monkeypatch):
 
 
 def _record(library: Path, **changes) -> None:
-    """The build record that vouches for `library` and the `.cc` beside it, with `changes`."""
+    """The build record that vouches for `library` and the `.cc` beside it, built in place (an
+    editable install), with `changes`."""
     info = {"source_sha256": _sha256(library.with_suffix(".cc")), "library_sha256": _sha256(library),
-            "jaxlib": jaxlib.__version__, "compiler": "c++"}
+            "jaxlib": jaxlib.__version__, "compiler": "c++", "in_place": True}
     library.with_suffix(".json").write_text(json.dumps(info | changes))
 
 
@@ -171,7 +173,8 @@ def test_a_compiler_that_fails_or_does_not_run_leaves_the_install_going(tree, ha
         assert build_data == _build_data()
         err = capsys.readouterr().err
         assert says in err and "installing without the staircase kernels" in err, err
-        assert sorted(p.name for p in (tree / BVP).iterdir()) == ["_staircase_kernel.cc"]  # no leftovers
+        assert sorted(p.name for p in (tree / BVP).iterdir()) == ["_kernel_build.py",
+                                                                  "_staircase_kernel.cc"]  # no leftovers
 
 
 @needs_other_library
@@ -185,15 +188,16 @@ def test_the_hook_ships_the_library_with_its_record(tree, hatch_build, monkeypat
     info = json.loads(library.with_suffix(".json").read_text())
     assert info["source_sha256"] == _sha256(library.with_suffix(".cc"))
     assert info["library_sha256"] == _sha256(library) == _sha256(Path(OTHER_LIBRARY))
-    assert info["jaxlib"] == jaxlib.__version__
+    assert info["jaxlib"] == jaxlib.__version__ and info["in_place"] is False  # a wheel's library is not rebuilt
     assert build_data["pure_python"] is False and build_data["infer_tag"] is True
     assert build_data["force_include"] == {str(library): str(BVP / library.name),
                                            str(library.with_suffix(".json")): str(BVP / "_staircase_kernel.json")}
     build_data = _build_data()
     _hook(hatch_build, tree).initialize("editable", build_data)
     assert build_data == _build_data() and library.exists()
+    assert json.loads(library.with_suffix(".json").read_text())["in_place"] is True
     assert sorted(p.name for p in (tree / BVP).iterdir()) == [
-        "_staircase_kernel.cc", "_staircase_kernel.json", "_staircase_kernel.so"]
+        "_kernel_build.py", "_staircase_kernel.cc", "_staircase_kernel.json", "_staircase_kernel.so"]
 
 
 # ---- loading: every failure falls back with one warning ---------------------------------------------
@@ -212,23 +216,23 @@ def test_on_another_backend_auto_does_not_look_for_the_kernels(tree, load_from, 
         assert _kernel.default_kernel("auto") is False
 
 
-def _record_stale_source(library):
-    _record(library, source_sha256="0" * 64)
+def _record_stale_source(library, **changes):
+    _record(library, source_sha256="0" * 64, **changes)
 
 
-def _record_other_library(library):
-    _record(library, library_sha256="0" * 64)
+def _record_other_library(library, **changes):
+    _record(library, library_sha256="0" * 64, **changes)
 
 
-def _record_other_jaxlib(library):
-    _record(library, jaxlib="0.4.30")
+def _record_other_jaxlib(library, **changes):
+    _record(library, jaxlib="0.4.30", **changes)
 
 
-def _no_record(library):
+def _no_record(library, **changes):
     pass
 
 
-def _corrupt_record(library):
+def _corrupt_record(library, **changes):
     library.with_suffix(".json").write_text('{"source_sha256": ')
 
 
@@ -246,17 +250,19 @@ UNTRUSTED = {
 @pytest.mark.parametrize("case", UNTRUSTED)
 def test_a_library_its_record_does_not_vouch_for_is_not_loaded_outside_a_source_tree(tree, load_from, monkeypatch,
                                                                                      case):
-    """As in an installed wheel (no hatch_build.py beside the package): nothing to rebuild it with."""
-    (tree / "hatch_build.py").unlink()
+    """As in an installed wheel (a record of a library not built in place, or none): it is not
+    rebuilt, even with its source and a compiler beside it."""
     library = tree / BVP / "_staircase_kernel.so"
     shutil.copy(OTHER_LIBRARY, library)
     write, says = UNTRUSTED[case]
-    write(library)
+    write(library, in_place=False)
+    runs = library.parent / "runs"
+    monkeypatch.setenv("CXX", _compiler(library.parent / "logging-c++", f"open({str(runs)!r}, 'a').write('run')"))
     loaded = []
     monkeypatch.setattr(_kernel, "_register", loaded.append)
     load_from(library)
     message = _falls_back_with_one_warning(says)
-    assert "reinstall landing_jax" in message and loaded == []
+    assert "reinstall landing_jax" in message and loaded == [] and not runs.exists()
 
 
 @needs_other_library
@@ -341,7 +347,7 @@ def test_processes_finding_a_stale_library_at_once_rebuild_it_once(tree, monkeyp
 def test_the_real_build_and_the_rebuild_of_a_stale_library(tree, hatch_build, load_from, monkeypatch):
     """With the real compiler: the build's record vouches for its library, an edit of the `.cc`
     makes it stale, and the first use rebuilds and loads it (the time is printed: `pytest -m slow -s -k real_build`)."""
-    if hatch_build.shutil.which("c++") is None and hatch_build.shutil.which("g++") is None:
+    if shutil.which("c++") is None and shutil.which("g++") is None:
         pytest.skip("no C++ compiler")
     library = tree / BVP / "_staircase_kernel.so"
     start = time.perf_counter()

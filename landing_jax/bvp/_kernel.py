@@ -6,7 +6,7 @@ is a `lax.scan` over the panels whose time is the dispatch of many small operati
 calls, not arithmetic (docs/history.md, 1.8 "Compiled kernels"). The factors have
 the same layout (`StaircaseLU`), so either substitution works with either factorisation.
 
-`pip install` compiles the kernel (`hatch_build.py`); without a C++ compiler it is left out
+`pip install` compiles the kernel (`hatch_build.py`, which runs `_kernel_build`); without a C++ compiler it is left out
 and `available()` is False, and the solvers use the jnp/LAPACK path, which is also the GPU path
 and the one JAX differentiates (these calls have no derivative rules: the implicit derivatives
 in `_implicit` never call them). The kernel runs in its caller's thread and makes no LAPACK
@@ -18,10 +18,11 @@ that is there), and it was compiled against the jaxlib this process runs (the XL
 record beside the library rather than a string inside it: it is read without loading the
 library, which a process cannot unload (and dlopen hands back for the same path even after a
 rebuild), and it holds the library's own hash, so a library and a record that part ways are
-caught. In a source tree with a compiler (an editable install) a library that fails the record
-is rebuilt at first use (one compilation, several seconds, once however many processes start
-at the same time); otherwise, and whenever loading fails, the machine's default solver
-(`default_staircase`, `default_kernel("auto")`) falls back to the jnp/LAPACK path
+caught. Where the record says the library was built in place (an editable install), a library
+that fails the record is rebuilt at first use by `_kernel_build` from the `.cc` beside it (one
+compilation, several seconds, once however many processes start at the same time); otherwise,
+and whenever loading fails, the machine's default solver (`default_staircase`,
+`default_kernel("auto")`) falls back to the jnp/LAPACK path
 (`LapackStaircase`) with one warning per process, and asking for the kernels
 (`default_kernel(True)`, the flag `staircase_kernel=True` of the solvers) raises.
 """
@@ -29,17 +30,16 @@ at the same time); otherwise, and whenever loading fails, the machine's default 
 import contextlib
 import ctypes
 import functools
-import hashlib
-import importlib.util
 import json
 import os
-import tomllib
 import warnings
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
+
+from . import _kernel_build
 
 _LIBRARY = Path(__file__).with_name("_staircase_kernel.so")
 _TARGETS = {"factor": "StaircaseFactor", "solve": "StaircaseSolve", "collocation": "StaircaseFactorCollocation"}
@@ -72,7 +72,7 @@ def _load(library: Path) -> str | None:
         with _lock(library):
             stale = _untrusted(library)  # another process may have rebuilt it while this one waited
             if stale is not None:
-                failure = build(library.parents[2])
+                failure = build(library.parent, in_place=True)
                 if failure is not None:
                     return f"{stale}, and rebuilding it failed: {failure}"
                 stale = _untrusted(library)
@@ -81,8 +81,7 @@ def _load(library: Path) -> str | None:
     return _register(library)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+_sha256 = _kernel_build.sha256
 
 
 def _untrusted(library: Path) -> str | None:
@@ -111,24 +110,18 @@ def _untrusted(library: Path) -> str | None:
 
 
 def _builder(library: Path):
-    """`hatch_build.build` of the source tree that holds `library`, if it is one (an editable
-    install: landing_jax's own pyproject.toml and hatch_build.py two folders up, writable), else
-    None (an installed wheel, whose library only a reinstall replaces)."""
-    root = library.parents[2]
-    script, project = root / "hatch_build.py", root / "pyproject.toml"
-    if not (script.is_file() and project.is_file() and os.access(library.parent, os.W_OK)):
-        return None
+    """`_kernel_build.build` where `library` may be rebuilt where it is: its build record says it
+    was built in place (an editable install, or an earlier rebuild), its source is beside it and
+    its folder is writable; else None (an installed wheel, whose library only a reinstall
+    replaces, or no readable record). Nothing outside the library's folder is read."""
     try:
-        if tomllib.loads(project.read_text()).get("project", {}).get("name") != "landing_jax":
-            return None
-    except (OSError, tomllib.TOMLDecodeError):
+        info = json.loads(library.with_suffix(".json").read_text())
+    except (OSError, ValueError):
         return None
-    spec = importlib.util.spec_from_file_location("_landing_jax_hatch_build", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    if (root / module.TARGET).resolve() != library.resolve():
+    in_place = isinstance(info, dict) and info.get("in_place") is True
+    if not (in_place and library.with_suffix(".cc").is_file() and os.access(library.parent, os.W_OK)):
         return None
-    return module.build
+    return _kernel_build.build
 
 
 @contextlib.contextmanager
