@@ -363,8 +363,8 @@ _WORKERS: list = []
 #: Threads that compile in the background. One: the programs every call needs come first in
 #: the queue (front, assess, conclude), and a second compile at the same time slows the first
 #: one down (XLA's CPU compiler splits its code generation over the cores): on this 2-core
-#: machine with the other core busy, the first landing took 154 s with two threads and 65 s
-#: with one (docs/results.md, "Every door").
+#: machine with the other core busy, the first landing took 142.0 s with two threads and
+#: 54.1 s with one (docs/history.md, 16.1).
 COMPILE_THREADS = 1
 
 
