@@ -109,8 +109,14 @@ def _extremals(status, cost, turn, tf):
             "candidate": np.arange(len(status), dtype=np.int32)}
 
 
-def test_the_cheapest_extremal_check_solves_again_from_the_yaw_turn_classes_not_yet_tried():
+def classes(check, e, tf_pred) -> dict:
+    """`extra_solves` as {turn class: rows}."""
     from landing_jax.pipeline._cascade import extra_solves
+
+    return {c: r.tolist() for r, c in extra_solves(check, e, tf_pred)}
+
+
+def test_the_cheapest_extremal_check_solves_again_from_the_yaw_turn_classes_not_yet_tried():
     from landing_jax.warmstart import TurnClass
 
     s, fail, bad = Status.SUCCESS, Status.CONTINUATION_FAILED, Status.INVALID_INPUT
@@ -119,13 +125,27 @@ def test_the_cheapest_extremal_check_solves_again_from_the_yaw_turn_classes_not_
     e = _extremals([s, s, s, s, fail, bad], [1.0] * 4 + [np.nan] * 2, [0.3, 2.5, -3.0, 0.4, np.nan, np.nan],
                    [10.0, 10.0, 10.0, 10.3, np.nan, np.nan])
     tf_pred = np.full(6, 10.0)
-    got = dict((c, r.tolist()) for r, c in extra_solves(ExtremalCheck(turn=2.0, tf_margin=0.15), e, tf_pred))
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.15, mirror=None), e, tf_pred)
     assert got == {TurnClass.SMALL: [4], TurnClass.LEFT_FAR: [2, 3, 4], TurnClass.RIGHT_FAR: [1, 3, 4]}
     # Without the t_f margin the late row is kept as it is; with a larger turn none is far.
-    got = dict((c, r.tolist()) for r, c in extra_solves(ExtremalCheck(turn=2.0, tf_margin=None), e, tf_pred))
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=None, mirror=None), e, tf_pred)
     assert got == {TurnClass.SMALL: [4], TurnClass.LEFT_FAR: [2, 4], TurnClass.RIGHT_FAR: [1, 4]}
-    got = dict((c, r.tolist()) for r, c in extra_solves(ExtremalCheck(turn=3.5, tf_margin=None), e, tf_pred))
+    got = classes(ExtremalCheck(turn=3.5, tf_margin=None, mirror=None), e, tf_pred)
     assert got == {c: [4] for c in (TurnClass.SMALL, TurnClass.LEFT_FAR, TurnClass.RIGHT_FAR)}
+
+
+def test_rows_turning_between_the_mirror_and_far_turns_are_solved_again_from_the_other_way():
+    from landing_jax.warmstart import TurnClass
+
+    s = Status.SUCCESS
+    # Rows, all on time: turns of 1.5 left and 1.6 right (mirror branches, both in the small
+    # class), 0.8 (below the mirror turn), and 2.5 (far: the far rule's, not the mirror's).
+    e = _extremals([s] * 4, [1.0] * 4, [1.5, -1.6, 0.8, 2.5], [10.0] * 4)
+    tf_pred = np.full(4, 10.0)
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0), e, tf_pred)
+    assert got == {TurnClass.RIGHT: [0], TurnClass.LEFT: [1], TurnClass.RIGHT_FAR: [3]}
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=None), e, tf_pred)
+    assert got == {TurnClass.RIGHT_FAR: [3]}
 
 
 def test_the_cheaper_verified_of_two_solves_is_kept():
@@ -399,6 +419,26 @@ def test_outside_s0_the_full_pipeline_competes_and_the_cheaper_extremal_is_kept(
     assert np.asarray(warm_only.fast_path)[0] and not np.asarray(kept.fast_path)[0]  # which path solved it
     assert float(kept.cost[0]) < float(warm_only.cost[0]) * (1 - 1e-3)
     np.testing.assert_allclose(np.asarray(kept.cost), np.asarray(full.cost), rtol=1e-12)
+    assert np.asarray(landing_jax.verify(kept).passed).all()
+
+
+#: An S0 state (row 658 of `python experiments/studies/cheapest_extremal.py --n 1000 --seed 2905`;
+#: no benchmark or other test draws that seed): the fast path's first extremal turns -1.55 rad
+#: in yaw (cost 14.9985), on time for the t_f network, and its mirror turns +1.67 rad (14.8417):
+#: both are in the small-turn class, so only the mirror rule solves it from the other way.
+MIRROR_STATE = np.array([-5.91044941739622, 9.005171888953512, 10.53990717678355, 0.3022743249578135,
+                         0.007250558576558097, 0.4529924676349668, -0.0830029374754776, 0.2020900438622607,
+                         2.09467759552503, 0.0, 0.0, 0.0])
+
+
+def test_a_row_turning_one_way_is_solved_from_the_other_way_and_the_cheaper_mirror_kept():
+    without = landing_jax.solve(MIRROR_STATE, PROBLEM, WarmStart(check=ExtremalCheck(mirror=None)))
+    kept = landing_jax.solve(MIRROR_STATE, **OPTIONS)
+    assert np.asarray(without.success)[0] and np.asarray(kept.success)[0], kept.reasons
+    turn = lambda sol: float(sol.x[0, -1, 8] - sol.x[0, 0, 8])
+    assert -2.0 < turn(without) < -1.0 and 1.0 < turn(kept) < 2.0
+    assert float(kept.cost[0]) < float(without.cost[0]) * (1 - 5e-3)
+    assert np.asarray(kept.fast_path)[0]  # the warm starts found it, not the full pipeline
     assert np.asarray(landing_jax.verify(kept).passed).all()
 
 

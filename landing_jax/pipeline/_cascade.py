@@ -76,6 +76,8 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray) -> list[tuple[np.ndarray, 
 
     - rows whose extremal turns by more than `check.turn` in yaw: from the landings that turn
       far the other way (the mirror branch);
+    - rows whose extremal turns by more than `check.mirror` (but at most `check.turn`): from
+      the landings that turn the other way (`TurnClass.LEFT`, `RIGHT`), far or not;
     - rows whose t_f exceeds the predictor's by more than `check.tf_margin`: from the landings
       of each yaw-turn class (small, far left, far right) their extremal is not in;
     - rows that failed (but for bad input): from the landings of every class.
@@ -89,9 +91,15 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray) -> list[tuple[np.ndarray, 
         far = ok & (np.abs(turn) > check.turn)
         wanted[TurnClass.RIGHT_FAR] |= far & (turn > 0)
         wanted[TurnClass.LEFT_FAR] |= far & (turn < 0)
+    if check.mirror is not None:
+        wide = ok & (np.abs(turn) > check.mirror)
+        if check.turn is not None:
+            wide &= np.abs(turn) <= check.turn
+        wanted[TurnClass.RIGHT] = wide & (turn > 0)
+        wanted[TurnClass.LEFT] = wide & (turn < 0)
     if check.tf_margin is not None:
         late = ok & (tf > tf_pred + check.tf_margin)
-        for c in wanted:
+        for c in (TurnClass.SMALL, TurnClass.LEFT_FAR, TurnClass.RIGHT_FAR):
             wanted[c] |= late & (own != c)
     return [(np.flatnonzero(rows), int(c)) for c, rows in wanted.items() if rows.any()]
 

@@ -131,6 +131,12 @@ class ExtremalCheck(eqx.Module):
       cheapest landings, says how soon. 0: every row that lands later than predicted (about
       half); 0.15 missed 2 and 8 rows of 1000 on fresh seeds where 0 missed 1 and 4
       (docs/results.md, "The cheapest extremal").
+    - `mirror`: rows whose extremal turns by more than this in yaw (rad), but not more than
+      `turn`, are solved again from the landings that turn the other way (either far or not):
+      a turn of 1.5 rad one way and its mirror the other way are both in the small class, and
+      on 1000 S0 states of seed 2905 all four rows costlier than the cheapest extremal found
+      turned 1.48 to 1.84 rad while the cheaper one turned the other way (docs/results.md,
+      "The cheapest extremal").
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
@@ -141,6 +147,7 @@ class ExtremalCheck(eqx.Module):
 
     turn: float | None = eqx.field(static=True, default=2.0)
     tf_margin: float | None = eqx.field(static=True, default=0.0)
+    mirror: float | None = eqx.field(static=True, default=1.0)
     trials: int = eqx.field(static=True, default=16)
     outside: bool = eqx.field(static=True, default=True)
 
