@@ -44,7 +44,12 @@ class Execution(eqx.Module):
     """
 
     linear_solver: AbstractStaircase
-    compaction: Compaction = Compaction((0.25, 0.0625), 32)
+    # From 8 rows (a loop over 32 rows moves its last 8 running ones into a batch of 8; the
+    # full pipeline's 48 into 12): against none (the minimum of 32 left no size below the
+    # program's) 0.059-0.065 against 0.069-0.070 s/path at batch 256 and single states in a
+    # median 0.34 against 0.57 s; sizes down to 2 were about as fast and compiled longer
+    # (docs/history.md, 17).
+    compaction: Compaction = Compaction((0.25, 0.0625), 8)
     rows: int = eqx.field(static=True, default=ROWS)
     fallback_rows: int = eqx.field(static=True, default=FALLBACK_ROWS)
     workers: int = eqx.field(static=True, default=1)
