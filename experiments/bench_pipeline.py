@@ -63,6 +63,8 @@ def main(argv=None):
                         help="its t_f margin over the t_f network in s, or 'none' (default: shipped)")
     parser.add_argument("--check-mirror", default=None,
                         help="the cheapest-extremal check's mirror turn (rad; 'none': no mirror rule)")
+    parser.add_argument("--check-near", default=None,
+                        help="the cheapest-extremal check's far-landing ratio ('none': no such rule)")
     parser.add_argument("--out", default="results/bench_pipeline.json")
     args = parser.parse_args(argv)
 
@@ -77,13 +79,15 @@ def main(argv=None):
         options["rotated_yaw"] = parse_rotated_yaw(args.rotated_yaw)
     configured_ = configured(**options)
     problem, warm = configured_["problem"], configured_["warm_start"]
-    if any(v is not None for v in (args.check_turn, args.check_tf_margin, args.check_mirror)):
+    if any(v is not None for v in (args.check_turn, args.check_tf_margin, args.check_mirror, args.check_near)):
         value = lambda text, shipped: shipped if text is None else (None if text == "none" else float(text))
         check = dataclasses.replace(warm.check, turn=value(args.check_turn, warm.check.turn),
                                     tf_margin=value(args.check_tf_margin, warm.check.tf_margin),
-                                    mirror=value(args.check_mirror, warm.check.mirror))
+                                    mirror=value(args.check_mirror, warm.check.mirror),
+                                    near=value(args.check_near, warm.check.near))
         warm = dataclasses.replace(warm, check=check)
-        options.update(check_turn=check.turn, check_tf_margin=check.tf_margin, check_mirror=check.mirror)
+        options.update(check_turn=check.turn, check_tf_margin=check.tf_margin, check_mirror=check.mirror,
+                       check_near=check.near)
     execution = default_execution()
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, problem, warm).tf)

@@ -109,11 +109,11 @@ def _extremals(status, cost, turn, tf):
             "candidate": np.arange(len(status), dtype=np.int32)}
 
 
-def classes(check, e, tf_pred) -> dict:
+def classes(check, e, tf_pred, far_ratio=None) -> dict:
     """`extra_solves` as {turn class: rows}."""
     from landing_jax.pipeline._cascade import extra_solves
 
-    return {c: r.tolist() for r, c in extra_solves(check, e, tf_pred)}
+    return {c: r.tolist() for r, c in extra_solves(check, e, tf_pred, far_ratio)}
 
 
 def test_the_cheapest_extremal_check_solves_again_from_the_yaw_turn_classes_not_yet_tried():
@@ -143,9 +143,42 @@ def test_rows_turning_between_the_mirror_and_far_turns_are_solved_again_from_the
     e = _extremals([s] * 4, [1.0] * 4, [1.5, -1.6, 0.8, 2.5], [10.0] * 4)
     tf_pred = np.full(4, 10.0)
     got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0), e, tf_pred)
-    assert got == {TurnClass.RIGHT: [0], TurnClass.LEFT: [1], TurnClass.RIGHT_FAR: [3]}
+    # From the nearest landings turning the other way, and from those turning far that way.
+    assert got == {TurnClass.RIGHT: [0], TurnClass.LEFT: [1], TurnClass.RIGHT_FAR: [0, 3], TurnClass.LEFT_FAR: [1]}
     got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=None), e, tf_pred)
     assert got == {TurnClass.RIGHT_FAR: [3]}
+
+
+def test_small_turns_near_far_turning_landings_are_solved_again_from_both_far_classes():
+    from landing_jax.warmstart import TurnClass
+
+    s = Status.SUCCESS
+    # Rows, all on time: small turns whose nearest far-turning landing is as near as (ratio
+    # 1.0), or much farther than (2.0), the nearest small-turning one; a turn of 1.5 (the
+    # mirror rule's) with ratio 1.0; a failed row with ratio 1.0 (solved from every class).
+    e = _extremals([s, s, s, Status.CONTINUATION_FAILED], [1.0] * 3 + [np.nan], [0.1, -0.2, 1.5, np.nan],
+                   [10.0] * 3 + [np.nan])
+    tf_pred, ratio = np.full(4, 10.0), np.array([1.0, 2.0, 1.0, 1.0])
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0, near=1.05), e, tf_pred, ratio)
+    assert got == {TurnClass.SMALL: [3], TurnClass.LEFT_FAR: [0, 3], TurnClass.RIGHT_FAR: [0, 2, 3],
+                   TurnClass.RIGHT: [2]}
+    # Without the rule, or without the ratios, only the mirror rule and the failed row remain.
+    for check, r in ((ExtremalCheck(near=None), ratio), (ExtremalCheck(), None)):
+        got = classes(check, e, tf_pred, r)
+        assert got == {TurnClass.SMALL: [3], TurnClass.LEFT_FAR: [3], TurnClass.RIGHT_FAR: [2, 3],
+                       TurnClass.RIGHT: [2]}
+
+
+def test_the_far_ratio_compares_the_nearest_far_and_small_turning_landings(library):
+    from landing_jax.warmstart import FAR_TURN
+
+    model = Quadrotor()
+    turn = np.asarray(library.yaw_turn)
+    far, small = int(np.flatnonzero(np.abs(turn) > FAR_TURN)[0]), int(np.flatnonzero(np.abs(turn) <= FAR_TURN)[0])
+    # A library landing's own initial state (canonical: yaw 0) is at distance 0 from it.
+    x0 = jnp.asarray(library.x0[np.array([far, small])], jnp.float64)
+    ratio = np.asarray(library.far_ratio(model, x0))
+    assert ratio[0] == 0.0 and ratio[1] == np.inf
 
 
 def test_the_cheaper_verified_of_two_solves_is_kept():
@@ -439,6 +472,35 @@ def test_a_row_turning_one_way_is_solved_from_the_other_way_and_the_cheaper_mirr
     assert -2.0 < turn(without) < -1.0 and 1.0 < turn(kept) < 2.0
     assert float(kept.cost[0]) < float(without.cost[0]) * (1 - 5e-3)
     assert np.asarray(kept.fast_path)[0]  # the warm starts found it, not the full pipeline
+    assert np.asarray(landing_jax.verify(kept).passed).all()
+
+
+#: Two S0 states (row 742 of `python experiments/studies/cheapest_extremal.py --n 1000 --seed
+#: 2905`, row 325 of `--seed 2904`; no benchmark or other test draws those seeds), each on time
+#: for the t_f network. The first turns -1.48 rad in yaw (16.5950); the march from the nearest
+#: landing turning the other way crosses back to that branch, and one from a landing turning
+#: far the other way finds the mirror, +1.46 rad (16.5528). The second turns +0.08 rad
+#: (22.2954); far-turning landings are as near as small-turning ones (`far_ratio` 1.016), and
+#: from them the check finds -2.44 rad (22.2410).
+FAR_STATES = np.array([
+    [-2.829232463526248, 9.178102193308469, 16.229286456698876, 0.02190317429014832, 0.03832807971351726,
+     -0.38286157906443097, -0.01319654873850129, 0.07107538811667469, 1.8685516587345887, 0.0, 0.0, 0.0],
+    [-2.2093467686130097, 1.627760112706964, 32.990420700311034, 0.26517018083679456, 0.33201206365760405,
+     -0.061283795254894136, -0.11720391284423681, 0.29706703997903006, 2.6906878380704686, 0.0, 0.0, 0.0]])
+
+
+def test_rows_are_solved_again_from_far_turning_landings_and_the_cheaper_branch_kept():
+    first = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=None))
+    without_near = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=ExtremalCheck(near=None)))
+    kept = landing_jax.solve(FAR_STATES, **OPTIONS)
+    for sol in (first, without_near, kept):
+        assert np.asarray(sol.success).all() and np.asarray(sol.fast_path).all(), sol.reasons
+    turn = lambda sol: np.asarray(sol.x[:, -1, 8] - sol.x[:, 0, 8])
+    assert -2.0 < turn(first)[0] < -1.0 and abs(turn(first)[1]) < 0.5
+    assert 1.0 < turn(without_near)[0] < 2.0 and abs(turn(without_near)[1]) < 0.5  # the mirror rule's
+    assert 1.0 < turn(kept)[0] < 2.0 and turn(kept)[1] < -2.0  # and the near rule's
+    assert np.all(np.asarray(kept.cost) < np.asarray(first.cost) * (1 - 1e-3))
+    np.testing.assert_allclose(np.asarray(kept.cost), [16.552821, 22.241010], rtol=1e-5)
     assert np.asarray(landing_jax.verify(kept).passed).all()
 
 

@@ -10,7 +10,9 @@ On `--n` uniform states of S0 (or `--set outside`: angular rates, tilt to pi/3, 
 - `before`: the cascade with the check of before issue 29 (`ExtremalCheck(turn=1.0,
   tf_margin=None)`: only rows turning more than 1 rad solved again, the other way);
 - `full`: `landing_jax.solve(x0, library=None)`, the paper's homotopies from the origin alone
-  (six candidates, the cheapest verified one kept).
+  (six candidates, the cheapest verified one kept);
+- `verified`: `landing_jax.solve_verified(x0)` (the CLI's and the datasets' door): `shipped`,
+  with every success that fails `verify` re-solved on a twice finer mesh (or failed).
 
 Every success is checked independently (`landing_jax.verify`). The report (printed, and its
 last line one JSON object) counts, per way, the rows costlier than the cheapest verified
@@ -47,6 +49,7 @@ WAYS = {
     "before": dict(warm_start=WarmStart(check=ExtremalCheck(turn=1.0, tf_margin=None))),
     "first": dict(warm_start=WarmStart(check=None)),
     "full": dict(library=None),
+    "verified": dict(),  # `landing_jax.solve_verified`: `shipped`, its unverified successes re-solved finer
 }
 
 
@@ -105,8 +108,13 @@ def main(argv=None):
     for way in args.ways.split(","):
         rows, t0 = {}, time.perf_counter()
         for start in range(0, args.n, args.chunk):
-            sol = landing_jax.solve(x0[start : start + args.chunk], **WAYS[way])
-            for k, v in summary(sol, landing_jax.verify(sol), way).items():
+            if way == "verified":
+                result = landing_jax.solve_verified(x0[start : start + args.chunk], **WAYS[way])
+                sol, check = result.solution, result.verification
+            else:
+                sol = landing_jax.solve(x0[start : start + args.chunk], **WAYS[way])
+                check = landing_jax.verify(sol)
+            for k, v in summary(sol, check, way).items():
                 rows.setdefault(k, []).append(v)
             print(f"{way}: {start + sol.success.shape[0]}/{args.n}  {time.perf_counter() - t0:.0f} s", flush=True)
         data.update({k: np.concatenate(v) for k, v in rows.items()})

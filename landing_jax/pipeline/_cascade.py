@@ -70,14 +70,19 @@ def keep_cheaper(current: dict, rows: np.ndarray, other: dict) -> np.ndarray:
     return rows[better]
 
 
-def extra_solves(check, e: dict, tf_pred: np.ndarray) -> list[tuple[np.ndarray, int]]:
+def extra_solves(check, e: dict, tf_pred: np.ndarray, far_ratio: np.ndarray | None = None
+                 ) -> list[tuple[np.ndarray, int]]:
     """Return the fast path's extra solves after its first: a list of (rows, turn class) (the
     `TurnClass` of the library landings they start from), per `ExtremalCheck` `check`:
 
     - rows whose extremal turns by more than `check.turn` in yaw: from the landings that turn
       far the other way (the mirror branch);
     - rows whose extremal turns by more than `check.mirror` (but at most `check.turn`): from
-      the landings that turn the other way (`TurnClass.LEFT`, `RIGHT`), far or not;
+      the landings that turn the other way (`TurnClass.LEFT`, `RIGHT`), far or not, and from
+      those that turn far the other way;
+    - rows whose extremal turns by at most `check.mirror` and whose `far_ratio` (the library's
+      `LandingLibrary.far_ratio` of each row) is at most `check.near`: from the far-turning
+      landings of both sides;
     - rows whose t_f exceeds the predictor's by more than `check.tf_margin`: from the landings
       of each yaw-turn class (small, far left, far right) their extremal is not in;
     - rows that failed (but for bad input): from the landings of every class.
@@ -97,6 +102,14 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray) -> list[tuple[np.ndarray, 
             wide &= np.abs(turn) <= check.turn
         wanted[TurnClass.RIGHT] = wide & (turn > 0)
         wanted[TurnClass.LEFT] = wide & (turn < 0)
+        wanted[TurnClass.RIGHT_FAR] |= wide & (turn > 0)
+        wanted[TurnClass.LEFT_FAR] |= wide & (turn < 0)
+    if check.near is not None and far_ratio is not None:
+        narrow = ok & (far_ratio <= check.near)
+        if check.mirror is not None:
+            narrow &= np.abs(turn) <= check.mirror
+        wanted[TurnClass.LEFT_FAR] |= narrow
+        wanted[TurnClass.RIGHT_FAR] |= narrow
     if check.tf_margin is not None:
         late = ok & (tf > tf_pred + check.tf_margin)
         for c in (TurnClass.SMALL, TurnClass.LEFT_FAR, TurnClass.RIGHT_FAR):
@@ -104,7 +117,8 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray) -> list[tuple[np.ndarray, 
     return [(np.flatnonzero(rows), int(c)) for c, rows in wanted.items() if rows.any()]
 
 
-def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray) -> dict:
+def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
+              far_ratio: np.ndarray | None = None) -> dict:
     """The fast path's extremals of x0 (B, 12): `stages.warm(chunk, turn, budget)` on every row,
     then the extra solves of the cheapest-extremal check, each row keeping the cheapest
     verified extremal found."""
@@ -113,7 +127,7 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray) -> 
     e = run_chunks(stages.warm, x0, size, workers, every, np.full(x0.shape[0], stages.full_budget, np.int32))
     if check is None:
         return e
-    extra = extra_solves(check, e, tf_pred)
+    extra = extra_solves(check, e, tf_pred, far_ratio)
     if not extra:
         return e
     # Every (row, class) pair in one pass through the programs (the class is a per-row input):
@@ -128,14 +142,15 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray) -> 
     return e
 
 
-def cascade(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray, fast: bool) -> dict:
+def cascade(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray, fast: bool,
+            far_ratio: np.ndarray | None = None) -> dict:
     """The extremals of x0 (B, 12) as a dict of NumPy arrays (the fields of `Extremals`): the
     fast path where `fast`, then the full pipeline on the rows it failed and (per the check)
     those outside S0, the cheaper verified extremal kept (all rows by the full pipeline
     otherwise)."""
     if not fast:
         return run_chunks(stages.full, x0, stages.fallback_rows, execution.workers)
-    e = fast_path(stages, x0, execution, check, tf_pred)
+    e = fast_path(stages, x0, execution, check, tf_pred, far_ratio)
     bad = np.isin(e["status"], BAD_INPUT)
     redo = (e["status"] != Status.SUCCESS) & ~bad
     if check is not None and check.outside:

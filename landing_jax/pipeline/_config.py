@@ -136,7 +136,15 @@ class ExtremalCheck(eqx.Module):
       a turn of 1.5 rad one way and its mirror the other way are both in the small class, and
       on 1000 S0 states of seed 2905 all four rows costlier than the cheapest extremal found
       turned 1.48 to 1.84 rad while the cheaper one turned the other way (docs/results.md,
-      "The cheapest extremal").
+      "The cheapest extremal"). Such a row is also solved from the landings that turn far the
+      other way: a march from the nearest opposite landing can cross back to the row's own
+      branch (row 742 of seed 2905), and one from a far-turning landing then finds the mirror.
+    - `near`: rows whose extremal turns by at most `mirror`, and whose nearest far-turning
+      library landing (more than 2 rad) is at most `near` times as far as the nearest small-
+      turning one (`LandingLibrary.far_ratio`), are solved again from the far-turning
+      landings of both sides: a far branch may exist where far-turning landings are as near
+      as small-turning ones (row 325 of seed 2904, 0.24% cheaper by a 2.44 rad turn, on time
+      for the t_f rule). About 6% of the rows.
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
@@ -148,6 +156,7 @@ class ExtremalCheck(eqx.Module):
     turn: float | None = eqx.field(static=True, default=2.0)
     tf_margin: float | None = eqx.field(static=True, default=0.0)
     mirror: float | None = eqx.field(static=True, default=1.0)
+    near: float | None = eqx.field(static=True, default=1.05)
     trials: int = eqx.field(static=True, default=16)
     outside: bool = eqx.field(static=True, default=True)
 

@@ -156,8 +156,12 @@ _UNSET = object()
 def _extremals_host(stages: Stages, problem: LandingProblem, execution: Execution, x0: np.ndarray) -> dict:
     """The cascade's extremals of x0 (concrete, padded to a multiple of the program size)."""
     warm = stages.pipeline.warm
-    tf_pred = np.asarray(problem.tf_predictor(jnp.asarray(np.nan_to_num(x0)))) if warm.check else None
-    return cascade(stages, x0, execution, warm.check, tf_pred, fast=warm.library is not None)
+    clean = jnp.asarray(np.nan_to_num(x0))
+    tf_pred = np.asarray(problem.tf_predictor(clean)) if warm.check else None
+    near = warm.check is not None and warm.check.near is not None and warm.library is not None
+    far_ratio = np.asarray(warm.library.far_ratio(problem.model, clean)) if near else None
+    return cascade(stages, x0, execution, warm.check, tf_pred, fast=warm.library is not None,
+                   far_ratio=far_ratio)
 
 
 @eqx.filter_jit

@@ -119,6 +119,19 @@ class LandingLibrary(eqx.Module):
         """Each landing's yaw turn psi(t_f) - psi(0) (rad)."""
         return self.y[:, -1, 8] - self.y[:, 0, 8]
 
+    def far_ratio(self, model: Quadrotor, x0: Float[Array, "B 12"]) -> Float[Array, " B"]:
+        """Return each x0's distance (as in `nearest`) to its nearest landing that turns far
+        in yaw (`LEFT_FAR` or `RIGHT_FAR`) over that to its nearest `SMALL` one (inf where the
+        library has no landing of one of the two kinds)."""
+        w = self.weights.astype(x0.dtype)
+        query = canonical(model, x0) * w
+        keys = self.x0.astype(x0.dtype) * w
+        d2 = jnp.sum((query[:, None, :] - keys[None]) ** 2, axis=-1)
+        far = jnp.abs(self.yaw_turn) > FAR_TURN
+        nearest = lambda mask: jnp.sqrt(jnp.min(jnp.where(mask[None], d2, jnp.inf), axis=1))
+        ratio = nearest(far) / nearest(~far)
+        return jnp.where(jnp.any(far) & jnp.any(~far), ratio, jnp.inf)
+
     def nearest(self, model: Quadrotor, x0: Float[Array, "B 12"], k: int,
                 by_turn: bool = False, turn: Int[Array, " B"] | None = None) -> Int[Array, "B k"]:
         """Return the indices of the k library landings nearest to each x0 (nearest first).
