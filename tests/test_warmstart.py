@@ -159,7 +159,7 @@ def test_small_turns_near_far_turning_landings_are_solved_again_from_both_far_cl
     e = _extremals([s, s, s, Status.CONTINUATION_FAILED], [1.0] * 3 + [np.nan], [0.1, -0.2, 1.5, np.nan],
                    [10.0] * 3 + [np.nan])
     tf_pred, ratio = np.full(4, 10.0), np.array([1.0, 2.0, 1.0, 1.0])
-    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0, near=1.05), e, tf_pred, ratio)
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0, near=1.15), e, tf_pred, ratio)
     assert got == {TurnClass.SMALL: [3], TurnClass.LEFT_FAR: [0, 3], TurnClass.RIGHT_FAR: [0, 2, 3],
                    TurnClass.RIGHT: [2]}
     # Without the rule, or without the ratios, only the mirror rule and the failed row remain.

@@ -144,7 +144,8 @@ class ExtremalCheck(eqx.Module):
       turning one (`LandingLibrary.far_ratio`), are solved again from the far-turning
       landings of both sides: a far branch may exist where far-turning landings are as near
       as small-turning ones (row 325 of seed 2904, 0.24% cheaper by a 2.44 rad turn, on time
-      for the t_f rule). About 6% of the rows.
+      for the t_f rule, at a ratio of 1.02; row 611 of seed 2907, 0.19% cheaper, at 1.10). It
+      costs about 6% of the time (docs/results.md, "The cheapest extremal").
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
@@ -156,7 +157,7 @@ class ExtremalCheck(eqx.Module):
     turn: float | None = eqx.field(static=True, default=2.0)
     tf_margin: float | None = eqx.field(static=True, default=0.0)
     mirror: float | None = eqx.field(static=True, default=1.0)
-    near: float | None = eqx.field(static=True, default=1.05)
+    near: float | None = eqx.field(static=True, default=1.15)
     trials: int = eqx.field(static=True, default=16)
     outside: bool = eqx.field(static=True, default=True)
 
