@@ -10,7 +10,7 @@ stability: these follow the internals).
 - `host_devices_from_environment()`: `LANDING_JAX_HOST_DEVICES=D` host devices, as the command
   line makes them (call it before JAX starts).
 - `parse_rotated_yaw(text)`: the command line's `--rotated-yaw` (None, 'none' or radians).
-- `extra_solves(check, extremals, tf_pred)`: the rows the cheapest-extremal check solves again,
+- `extra_solves(check, extremals, tf_pred, far_ratio)`: the rows the cheapest-extremal check solves again,
   and from which yaw-turn class of library landings.
 - `collocation`, `staircase`: the modules of the collocation residual and Jacobian, and of
   the staircase LU factorisation (`experiments/profile_solver.py` times their kernels).

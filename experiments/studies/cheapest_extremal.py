@@ -67,8 +67,11 @@ def sent_on(data) -> float:
     from landing_jax.experimental import extra_solves
 
     e = {"status": data["first_status"], "turn": data["first_turn"], "p": data["first_tf"][:, None]}
-    tf_pred = np.asarray(default_problem().tf_predictor(np.nan_to_num(data["x0"])))
-    rows = [r for r, _ in extra_solves(WarmStart().check, e, tf_pred)]
+    x0 = np.nan_to_num(data["x0"])
+    tf_pred = np.asarray(default_problem().tf_predictor(x0))
+    warm = WarmStart()
+    far_ratio = np.asarray(warm.library.far_ratio(default_problem().model, x0))
+    rows = [r for r, _ in extra_solves(warm.check, e, tf_pred, far_ratio)]
     return float(np.unique(np.concatenate(rows)).size / data["x0"].shape[0]) if rows else 0.0
 
 
