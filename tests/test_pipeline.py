@@ -154,7 +154,7 @@ def test_every_batch_size_runs_through_the_same_compiled_programs(batch, solutio
     pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
     stages = Stages(pipeline, execution, jnp.float64)
     other = Stages(eqx.tree_at(lambda p: p.problem, pipeline, LandingProblem(n_times=7)), execution, jnp.float64)
-    assert set(stages.programs) == {"front", "refine", "assess", "conclude", "full"}
+    assert set(stages.programs) == {"screen", "front", "refine", "assess", "conclude", "full"}
     assert {k for k in stages.programs if stages.programs[k] is not other.programs[k]} == {"conclude"}
     checked = eqx.tree_at(lambda p: p.warm.check, pipeline, ExtremalCheck(turn=0.5, tf_margin=None))
     assert all(p is stages.programs[k] for k, p in Stages(checked, execution, jnp.float64).programs.items())

@@ -64,6 +64,11 @@ def _shard(fn, mesh):
     return sharded
 
 
+def _screen(pipeline: LandingPipeline, x0):
+    clean = jnp.nan_to_num(x0)
+    return pipeline.problem.tf_predictor(clean), pipeline.warm.library.far_ratio(pipeline.problem.model, clean)
+
+
 def _pad_candidates_np(c: Candidates) -> Candidates:
     """`pad_candidates` on the host (no program): the first node repeated to 2N - 1 nodes."""
     n = c.tau.shape[1]
@@ -108,6 +113,10 @@ class Stages:
                                                                       cache)
         self.programs = {}
         if pipeline.warm.library is not None:
+            # What the cheapest-extremal check reads of each row: one compiled program, kept in
+            # the cache like the stages (run eagerly, its operations compiled one by one took
+            # 2.5 s and 1.6 s in each new process, more than loading every stage).
+            self.programs["screen"] = make("screen", lambda p, x: _screen(p, x), (x0,), tuple)
             self.programs["front"] = make("front", lambda p, x, t, b: p.front(x, t, b), (x0, idx, idx),
                                           fields_of(Candidates))
             self.programs["assess"] = make("assess", lambda p, c: p.assess(c), (cand(m),), fields_of(Extremals))
@@ -125,6 +134,12 @@ class Stages:
         later = ("refine", "full") if self.pipeline.warm.library is not None else ()
         compile_in_background([p for k, p in self.programs.items() if k not in later],
                               [p for k, p in self.programs.items() if k in later])
+
+    def screen(self, x0) -> dict:
+        """The t_f network's prediction and the library's `far_ratio` of x0 (the rows of one
+        program), as NumPy arrays: what the cheapest-extremal check reads besides the extremals."""
+        tf_pred, far_ratio = self.programs["screen"](self.search, x0)
+        return {"tf_pred": np.asarray(tf_pred), "far_ratio": np.asarray(far_ratio)}
 
     def warm(self, x0, turn, budget) -> Extremals:
         c = self.programs["front"](self.search, x0, turn, budget)
@@ -156,12 +171,15 @@ _UNSET = object()
 def _extremals_host(stages: Stages, problem: LandingProblem, execution: Execution, x0: np.ndarray) -> dict:
     """The cascade's extremals of x0 (concrete, padded to a multiple of the program size)."""
     warm = stages.pipeline.warm
-    clean = jnp.asarray(np.nan_to_num(x0))
-    tf_pred = np.asarray(problem.tf_predictor(clean)) if warm.check else None
-    near = warm.check is not None and warm.check.near is not None and warm.library is not None
-    far_ratio = np.asarray(warm.library.far_ratio(problem.model, clean)) if near else None
-    return cascade(stages, x0, execution, warm.check, tf_pred, fast=warm.library is not None,
-                   far_ratio=far_ratio)
+    fast = warm.library is not None
+    tf_pred = far_ratio = None
+    if warm.check is not None and fast:
+        size = stages.rows
+        parts = map_concurrently(lambda s: stages.screen(x0[s : s + size]), range(0, x0.shape[0], size),
+                                 execution.workers)
+        tf_pred = np.concatenate([p["tf_pred"] for p in parts])
+        far_ratio = np.concatenate([p["far_ratio"] for p in parts])
+    return cascade(stages, x0, execution, warm.check, tf_pred, fast=fast, far_ratio=far_ratio)
 
 
 @eqx.filter_jit
