@@ -465,7 +465,9 @@ MIRROR_STATE = np.array([-5.91044941739622, 9.005171888953512, 10.53990717678355
 
 
 def test_a_row_turning_one_way_is_solved_from_the_other_way_and_the_cheaper_mirror_kept():
-    without = landing_jax.solve(MIRROR_STATE, PROBLEM, WarmStart(check=ExtremalCheck(mirror=None)))
+    # (Without the mirror rule the near rule would take this row: with no mirror turn it
+    # applies to every turn, and this row's far-turning landings are near.)
+    without = landing_jax.solve(MIRROR_STATE, PROBLEM, WarmStart(check=ExtremalCheck(mirror=None, near=None)))
     kept = landing_jax.solve(MIRROR_STATE, **OPTIONS)
     assert np.asarray(without.success)[0] and np.asarray(kept.success)[0], kept.reasons
     turn = lambda sol: float(sol.x[0, -1, 8] - sol.x[0, 0, 8])

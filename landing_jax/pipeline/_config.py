@@ -139,7 +139,8 @@ class ExtremalCheck(eqx.Module):
       "The cheapest extremal"). Such a row is also solved from the landings that turn far the
       other way: a march from the nearest opposite landing can cross back to the row's own
       branch (row 742 of seed 2905), and one from a far-turning landing then finds the mirror.
-    - `near`: rows whose extremal turns by at most `mirror`, and whose nearest far-turning
+    - `near`: rows whose extremal turns by at most `mirror` (any turn where `mirror` is None),
+      and whose nearest far-turning
       library landing (more than 2 rad) is at most `near` times as far as the nearest small-
       turning one (`LandingLibrary.far_ratio`), are solved again from the far-turning
       landings of both sides: a far branch may exist where far-turning landings are as near
