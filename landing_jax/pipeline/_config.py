@@ -140,10 +140,9 @@ class ExtremalCheck(eqx.Module):
       other way: a march from the nearest opposite landing can cross back to the row's own
       branch (row 742 of seed 2905), and one from a far-turning landing then finds the mirror.
     - `near`: rows whose extremal turns by at most `mirror` (any turn where `mirror` is None),
-      and whose nearest far-turning
-      library landing (more than 2 rad) is at most `near` times as far as the nearest small-
-      turning one (`LandingLibrary.far_ratio`), are solved again from the far-turning
-      landings of both sides: a far branch may exist where far-turning landings are as near
+      and whose nearest far-turning library landing (more than 2 rad) is at most `near` times
+      as far as the nearest small-turning one (`LandingLibrary.far_ratio`), are solved again
+      from the far-turning landings of both sides: a far branch may exist where far-turning landings are as near
       as small-turning ones (row 325 of seed 2904, 0.24% cheaper by a 2.44 rad turn, on time
       for the t_f rule, at a ratio of 1.02; row 611 of seed 2907, 0.19% cheaper, at 1.10). It
       costs about 6% of the time (docs/results.md, "The cheapest extremal").
