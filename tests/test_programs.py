@@ -1,14 +1,16 @@
 """Compiled programs made once per machine: a program compiled in one process is loaded, not
 compiled, by the next, also where the user runs JAX's own persistent cache; a corrupt or stale
 cache entry is compiled again with one warning; the cache folder follows LANDING_JAX_CACHE_DIR,
-and "" turns it off; floats are arguments, not part of a program's identity. (Small stand-in
-programs: the pipeline's own take minutes to compile.)"""
+and "" turns it off; it keeps its most recently used entries within LANDING_JAX_CACHE_MB;
+floats are arguments, not part of a program's identity. (Small stand-in programs: the
+pipeline's own take minutes to compile.)"""
 
 import os
 import subprocess
 import sys
 import textwrap
 import threading
+import time
 import warnings
 from pathlib import Path
 
@@ -18,7 +20,14 @@ import numpy as np
 import pytest
 
 from landing_jax.pipeline import CacheWarning, cache_dir
-from landing_jax.pipeline._programs import Program, compile_in_background, program, wait_for_background_compiles
+from landing_jax.pipeline._programs import (
+    Program,
+    cache_limit,
+    compile_in_background,
+    program,
+    prune,
+    wait_for_background_compiles,
+)
 
 
 class Scale(eqx.Module):
@@ -97,6 +106,48 @@ def test_an_unwritable_cache_only_warns(tmp_path):
         (out,) = Program("unwritable", _fn, (Scale(3.0), np.zeros(5)), cache=blocker)(Scale(3.0), np.ones(5))
     np.testing.assert_array_equal(out, 3.0 * np.ones(5))
     assert any(issubclass(w.category, CacheWarning) and "could not store" in str(w.message) for w in caught)
+
+
+def _entry(folder, name, size, age):
+    path = folder / name
+    path.write_bytes(b"x" * size)
+    past = time.time() - age
+    os.utime(path, (past, past))
+    return path
+
+
+def test_the_cache_keeps_its_most_recently_used_entries_within_its_limit(tmp_path):
+    old, older, newest = (_entry(tmp_path, f"{name}.bin", 400, age)
+                          for name, age in (("old", 20), ("older", 30), ("new", 10)))
+    stale_tmp = _entry(tmp_path, "gone.bin.1.2.tmp", 10, 7200)
+    live_tmp = _entry(tmp_path, "writing.bin.3.4.tmp", 10, 5)
+    kept = _entry(tmp_path, "just_stored.bin", 400, 40)  # the oldest time, but the one just written
+    deleted = prune(tmp_path, limit=1000, keep=kept)
+    assert sorted(p.name for p in deleted) == sorted([older.name, old.name, stale_tmp.name])
+    assert newest.exists() and kept.exists() and live_tmp.exists()
+    assert prune(tmp_path, limit=1000, keep=kept) == []
+
+
+def test_the_cache_limit_follows_the_environment():
+    assert cache_limit({"LANDING_JAX_CACHE_MB": "2"}) == 2 * 2**20
+    assert cache_limit({}) == cache_limit({"LANDING_JAX_CACHE_MB": ""}) > 100 * 2**20
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert cache_limit({"LANDING_JAX_CACHE_MB": "lots"}) == cache_limit({})
+    assert any(issubclass(w.category, CacheWarning) for w in caught)
+
+
+def test_a_store_prunes_and_a_load_marks_its_entry_used(tmp_path, monkeypatch):
+    folder = tmp_path / "programs"
+    folder.mkdir()
+    stranger = _entry(folder, "other_version.bin", 10**6, 100)
+    monkeypatch.setenv("LANDING_JAX_CACHE_MB", "0.5")
+    prog = _program(tmp_path, name="pruning").compile()
+    assert not stranger.exists() and prog._path().exists()
+    past = time.time() - 1000
+    os.utime(prog._path(), (past, past))
+    assert _program(tmp_path, name="pruning").load()
+    assert prog._path().stat().st_mtime > past + 500
 
 
 _FRESH = textwrap.dedent("""

@@ -181,6 +181,24 @@ def test_the_far_ratio_compares_the_nearest_far_and_small_turning_landings(libra
     assert ratio[0] == 0.0 and ratio[1] == np.inf
 
 
+def test_extremals_the_extra_solves_found_get_the_turn_rules_in_a_second_round():
+    from landing_jax.pipeline._cascade import second_round
+    from landing_jax.warmstart import TurnClass
+
+    s = Status.SUCCESS
+    # After the first round, rows 0-2 hold extremals found by extra solves: row 0 turns far
+    # left, and its solve from the landings turning far right failed; row 1 turns far right,
+    # and was not solved from those turning far left; row 2 turns 1.5 left, and both of its
+    # mirror rule's solves succeeded. Row 3 turns far left too, but kept its first extremal.
+    e = _extremals([s] * 4, [1.0] * 4, [4.75, -2.5, 1.5, 3.0], [10.0] * 4)
+    tried = {(0, TurnClass.RIGHT_FAR): False, (2, TurnClass.RIGHT): True, (2, TurnClass.RIGHT_FAR): True}
+    check = ExtremalCheck(trials=16, retry=64)
+    rows, turn, budget = second_round(check, e, np.array([0, 1, 2]), tried)
+    got = sorted(zip(rows.tolist(), turn.tolist(), budget.tolist()))
+    assert got == [(0, TurnClass.RIGHT_FAR, 64), (1, TurnClass.LEFT_FAR, 16)]
+    assert second_round(ExtremalCheck(retry=None), e, np.array([0, 1, 2]), tried)[0].size == 0
+
+
 def test_the_cheaper_verified_of_two_solves_is_kept():
     from landing_jax.pipeline._cascade import keep_cheaper
 

@@ -9,7 +9,8 @@ This is host-side orchestration between compiled programs (`_programs`), on conc
    once by `Execution.workers` host threads;
 2. the cheapest-extremal check (`WarmStart.check`, `extra_solves`): rows whose extremal may
    not be the cheapest are solved again from library landings of another yaw-turn class,
-   gathered into the same sub-batches; the cheaper verified extremal is kept;
+   gathered into the same sub-batches; the cheaper verified extremal is kept; then the check's
+   turn rules once more on the extremals those solves found (`second_round`);
 3. the full pipeline (`full`) on the rows the fast path failed (other than bad input), and,
    per `ExtremalCheck.outside`, on the rows outside S0, in sub-batches of
    `Execution.fallback_rows`, the cheaper verified extremal kept: so reliability cannot fall
@@ -24,6 +25,7 @@ from .._concurrent import map_concurrently
 from .._status import Status
 from ..models.quadrotor import in_initial_set
 from ..warmstart import TurnClass
+from ._config import ExtremalCheck
 from ._stages import Extremals
 
 #: The bad-input statuses: such a row fails alone, whatever else is tried.
@@ -117,11 +119,39 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray, far_ratio: np.ndarray | No
     return [(np.flatnonzero(rows), int(c)) for c, rows in wanted.items() if rows.any()]
 
 
+def second_round(check, e: dict, replaced: np.ndarray, tried: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the second round of the check's extra solves, (rows, turn classes, trial budgets):
+    the turn and mirror rules of `extra_solves` on the extremals that the first round's extra
+    solves put in place (`replaced` rows of `e`), for the (row, class) pairs not solved yet
+    (`tried`: {(row, class): verified} of the first round), with `check.trials`, and those
+    that failed, once more with `check.retry` trials.
+
+    Why: the rules ask about the kept extremal, and a branch found by an extra solve has mirror
+    branches of its own. Row 700 of seed 2907 turns a little first, +4.75 rad from the landings
+    turning far left, and its solve from those turning far right failed within 16 trials; with
+    64 it lands on the mirror, -4.85 rad, 0.017% cheaper (docs/results.md, "The cheapest
+    extremal").
+    """
+    if check.retry is None or not replaced.size:
+        return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
+    rules = ExtremalCheck(turn=check.turn, tf_margin=None, mirror=check.mirror, near=None)
+    sub = {k: v[replaced] for k, v in e.items()}
+    rows, turns, budgets = [], [], []
+    for r, c in extra_solves(rules, sub, np.zeros(replaced.size)):
+        for row in replaced[r]:
+            key = (int(row), c)
+            if not tried.get(key, False):
+                rows.append(row)
+                turns.append(c)
+                budgets.append(check.retry if key in tried else check.trials)
+    return np.asarray(rows, np.int64), np.asarray(turns, np.int32), np.asarray(budgets, np.int32)
+
+
 def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
               far_ratio: np.ndarray | None = None) -> dict:
     """The fast path's extremals of x0 (B, 12): `stages.warm(chunk, turn, budget)` on every row,
-    then the extra solves of the cheapest-extremal check, each row keeping the cheapest
-    verified extremal found."""
+    then the extra solves of the cheapest-extremal check in two rounds (`extra_solves`,
+    `second_round`), each row keeping the cheapest verified extremal found."""
     size, workers = stages.rows, execution.workers
     every = np.zeros(x0.shape[0], np.int32)
     e = run_chunks(stages.warm, x0, size, workers, every, np.full(x0.shape[0], stages.full_budget, np.int32))
@@ -135,10 +165,17 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     rows = np.concatenate([r for r, _ in extra])
     turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
     other = run_chunks(stages.warm, x0[rows], size, workers, turn, np.full(rows.size, check.trials, np.int32))
-    start = 0
+    tried = dict(zip(zip(rows.tolist(), turn.tolist()), (other["status"] == Status.SUCCESS).tolist()))
+    start, replaced = 0, []
     for r, _ in extra:  # one class at a time: a row may be solved again from several
-        keep_cheaper(e, r, {k: v[start : start + r.size] for k, v in other.items()})
+        replaced.append(keep_cheaper(e, r, {k: v[start : start + r.size] for k, v in other.items()}))
         start += r.size
+    rows, turn, budget = second_round(check, e, np.unique(np.concatenate(replaced)), tried)
+    if rows.size:
+        again = run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
+        for c in np.unique(turn):  # a row appears at most once per class
+            mine = turn == c
+            keep_cheaper(e, rows[mine], {k: v[mine] for k, v in again.items()})
     return e
 
 

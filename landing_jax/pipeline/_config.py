@@ -142,12 +142,18 @@ class ExtremalCheck(eqx.Module):
     - `near`: rows whose extremal turns by at most `mirror` (any turn where `mirror` is None),
       and whose nearest far-turning library landing (more than 2 rad) is at most `near` times
       as far as the nearest small-turning one (`LandingLibrary.far_ratio`), are solved again
-      from the far-turning landings of both sides: a far branch may exist where far-turning landings are as near
-      as small-turning ones (row 325 of seed 2904, 0.24% cheaper by a 2.44 rad turn, on time
-      for the t_f rule, at a ratio of 1.02; row 611 of seed 2907, 0.19% cheaper, at 1.10). It
-      costs about 6% of the time (docs/results.md, "The cheapest extremal").
+      from the far-turning landings of both sides: a far branch may exist where far-turning
+      landings are as near as small-turning ones (row 325 of seed 2904, 0.24% cheaper by a
+      2.44 rad turn, on time for the t_f rule, at a ratio of 1.02; row 611 of seed 2907, 0.19%
+      cheaper, at 1.10). It
+      costs 1.06x the time on 1000 S0 states (docs/results.md, "The cheapest extremal").
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
+    - `retry`: where an extra solve found a cheaper extremal, the `turn` and `mirror` rules
+      are applied to it in a second round: its pairs not solved yet get `trials` trials, and
+      those that failed are solved once more with `retry` trials (None: no second round). Row
+      700 of seed 2907 turns +4.75 rad after the first round, and its solve from the landings
+      turning far right needs more than 16 trials to find the mirror, 0.017% cheaper.
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
       landings (all from S0) are far, are solved by the full pipeline too: its homotopies from
       the origin find branches there that the warm starts miss (5.9% cheaper on one state).
@@ -159,6 +165,7 @@ class ExtremalCheck(eqx.Module):
     mirror: float | None = eqx.field(static=True, default=1.0)
     near: float | None = eqx.field(static=True, default=1.15)
     trials: int = eqx.field(static=True, default=16)
+    retry: int | None = eqx.field(static=True, default=64)
     outside: bool = eqx.field(static=True, default=True)
 
 

@@ -21,7 +21,8 @@ A stale or corrupt entry (another jaxlib, a truncated file, an executable the ba
 rejects: jax#38445 reports versions that reject every CPU entry) is ignored, with one
 warning, and compiled again. `LANDING_JAX_CACHE_DIR` moves the cache (default
 `$XDG_CACHE_HOME/landing_jax`, else `~/.cache/landing_jax`); `LANDING_JAX_CACHE_DIR=""`
-turns it off.
+turns it off. The folder keeps at most `LANDING_JAX_CACHE_MB` (default 1024) MB: each store
+deletes the least recently used entries beyond it (`prune`).
 """
 
 import atexit
@@ -57,6 +58,50 @@ def cache_dir(environ=os.environ) -> Path | None:
     if path is None:
         path = Path(environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "landing_jax"
     return Path(path) if str(path) else None
+
+
+#: The most compiled programs the cache folder keeps, in MB, unless `LANDING_JAX_CACHE_MB` says.
+DEFAULT_CACHE_MB = 1024
+
+
+def cache_limit(environ=os.environ) -> int:
+    """Return the most bytes of compiled programs the cache folder keeps (`LANDING_JAX_CACHE_MB`,
+    default 1024 MB): every edit of landing_jax or upgrade of jax writes a new set of about 35 MB,
+    which would otherwise pile up for good."""
+    text = environ.get("LANDING_JAX_CACHE_MB", "")
+    try:
+        return int(float(text) * 2**20) if text else DEFAULT_CACHE_MB * 2**20
+    except ValueError:
+        _warn_once(f"landing_jax: LANDING_JAX_CACHE_MB={text!r} is not a number; using {DEFAULT_CACHE_MB}")
+        return DEFAULT_CACHE_MB * 2**20
+
+
+def prune(folder: Path, limit: int, keep: Path | None = None) -> list[Path]:
+    """Delete the least recently used entries (by modification time: a load touches its entry)
+    of `folder` until the rest hold at most `limit` bytes, never `keep`, and the temporary files
+    of writers gone an hour since (a writer cut off leaves one); return the deleted paths. Another
+    process reading an entry deleted meanwhile keeps its open file, or finds none and compiles."""
+    now, entries, deleted = time.time(), [], []
+    for path in folder.glob("*"):
+        try:
+            stat = path.stat()
+        except OSError:
+            continue
+        if path.suffix == ".tmp":
+            if now - stat.st_mtime > 3600:
+                deleted.append(path)
+        elif path.suffix == ".bin" and path != keep:
+            entries.append((stat.st_mtime, stat.st_size, path))
+    total = sum(size for _, size, _ in entries) + (keep.stat().st_size if keep is not None and keep.exists() else 0)
+    for _, size, path in sorted(entries):
+        if total <= limit:
+            break
+        deleted.append(path)
+        total -= size
+    for path in deleted:
+        with contextlib.suppress(OSError):
+            path.unlink()
+    return deleted
 
 
 def is_dynamic(leaf) -> bool:
@@ -236,6 +281,8 @@ class Program:
                 if compiled is not None:
                     self._compiled, self.source = compiled, "cache"
                     self.seconds = time.perf_counter() - t0
+                    with contextlib.suppress(OSError):  # used now: the last one `prune` deletes
+                        os.utime(path)
             return self._compiled is not None
 
     def compile(self) -> "Program":
@@ -266,6 +313,8 @@ class Program:
                 raise ValueError(f"format {version}")
             with _GUARD.loading():
                 return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
+        except FileNotFoundError:  # another process's `prune` deleted it meanwhile: not an error
+            return None
         except Exception as error:  # noqa: BLE001 - any bad entry is recompiled
             _warn_once(f"landing_jax: ignoring the cached program {path.name} ({type(error).__name__}: "
                        f"{error}); compiling it again")
@@ -281,6 +330,7 @@ class Program:
             with open(tmp, "wb") as fh:
                 pickle.dump((_FORMAT, payload, in_tree, out_tree), fh)
             os.replace(tmp, path)  # atomic: a reader sees the old entry, or the whole new one
+            prune(path.parent, cache_limit(), keep=path)
         except Exception as error:  # noqa: BLE001 - a cache that cannot be written only costs time
             _warn_once(f"landing_jax: could not store the compiled program {path.name} "
                        f"({type(error).__name__}: {error})")

@@ -168,7 +168,7 @@ def _resolve(problem, warm_start, execution, library):
 _UNSET = object()
 
 
-def _extremals_host(stages: Stages, problem: LandingProblem, execution: Execution, x0: np.ndarray) -> dict:
+def _extremals_host(stages: Stages, execution: Execution, x0: np.ndarray) -> dict:
     """The cascade's extremals of x0 (concrete, padded to a multiple of the program size)."""
     warm = stages.pipeline.warm
     fast = warm.library is not None
@@ -242,7 +242,7 @@ def solve(x0: ArrayLike, problem: LandingProblem | None = None, warm_start: Warm
     traced = any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
     if not traced:
         x0_np = np.concatenate([np.asarray(x0), np.full((padded - batch, 12), np.nan, x0.dtype)])
-        e = _extremals_host(stages, problem, execution, x0_np)
+        e = _extremals_host(stages, execution, x0_np)
         return jax.tree.map(lambda a: a[:batch], _conclude_all(stages, execution, jnp.asarray(x0_np), e, False))
     x0p = jnp.concatenate([x0, jnp.full((padded - batch, 12), jnp.nan, x0.dtype)])
     e = _extremals_traced(stages, problem, execution, x0p)
@@ -264,7 +264,7 @@ def _extremals_traced(stages: Stages, problem: LandingProblem, execution: Execut
     def host(x0_concrete, dynamic_concrete):
         this = eqx.combine(dynamic_concrete, static)
         this_stages = Stages(eqx.tree_at(lambda p: p.problem, stages.pipeline, this), execution, x0_concrete.dtype)
-        e = _extremals_host(this_stages, this, execution, np.asarray(x0_concrete))
+        e = _extremals_host(this_stages, execution, np.asarray(x0_concrete))
         return {k: np.asarray(e[k], out_shapes[k].dtype) for k in shapes}
 
     return jax.pure_callback(host, out_shapes, jax.lax.stop_gradient(x0p), dynamic, vmap_method="sequential")

@@ -119,14 +119,18 @@ class LandingLibrary(eqx.Module):
         """Each landing's yaw turn psi(t_f) - psi(0) (rad)."""
         return self.y[:, -1, 8] - self.y[:, 0, 8]
 
+    def _scaled(self, model: Quadrotor, x0: Float[Array, "B 12"]):
+        """Each x0 and each landing's initial state in the coordinates of the distance: canonical
+        (yaw 0), scaled by `weights`."""
+        w = self.weights.astype(x0.dtype)
+        return canonical(model, x0) * w, self.x0.astype(x0.dtype) * w
+
     def far_ratio(self, model: Quadrotor, x0: Float[Array, "B 12"]) -> Float[Array, " B"]:
         """Return each x0's distance (as in `nearest`) to its nearest landing that turns far
         in yaw (`LEFT_FAR` or `RIGHT_FAR`) over that to its nearest `SMALL` one (inf where the
         library has no landing of one of the two kinds)."""
-        w = self.weights.astype(x0.dtype)
-        query = canonical(model, x0) * w
-        keys = self.x0.astype(x0.dtype) * w
-        d2 = jnp.sum((query[:, None, :] - keys[None]) ** 2, axis=-1)
+        query, keys = self._scaled(model, x0)
+        d2 = jnp.sum((query[:, None, :] - keys[None]) ** 2, axis=-1)  # exact at 0, unlike `nearest`'s
         far = jnp.abs(self.yaw_turn) > FAR_TURN
         nearest = lambda mask: jnp.sqrt(jnp.min(jnp.where(mask[None], d2, jnp.inf), axis=1))
         ratio = nearest(far) / nearest(~far)
@@ -144,9 +148,7 @@ class LandingLibrary(eqx.Module):
         its `TurnClass` (nearest first); rows where it is `ANY` (0) are as without it. A row
         whose class holds fewer than k landings gets the nearest others after them.
         """
-        w = self.weights.astype(x0.dtype)
-        query = canonical(model, x0) * w
-        keys = self.x0.astype(x0.dtype) * w
+        query, keys = self._scaled(model, x0)
         d2 = (jnp.sum(query**2, -1)[:, None] - 2.0 * query @ keys.T + jnp.sum(keys**2, -1)[None])
         left = self.yaw_turn >= 0
         if not by_turn:
