@@ -142,11 +142,26 @@ def test_rows_turning_between_the_mirror_and_far_turns_are_solved_again_from_the
     # class), 0.8 (below the mirror turn), and 2.5 (far: the far rule's, not the mirror's).
     e = _extremals([s] * 4, [1.0] * 4, [1.5, -1.6, 0.8, 2.5], [10.0] * 4)
     tf_pred = np.full(4, 10.0)
-    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0), e, tf_pred)
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0, opposite=False), e, tf_pred)
     # From the nearest landings turning the other way, and from those turning far that way.
     assert got == {TurnClass.RIGHT: [0], TurnClass.LEFT: [1], TurnClass.RIGHT_FAR: [0, 3], TurnClass.LEFT_FAR: [1]}
     got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=None), e, tf_pred)
     assert got == {TurnClass.RIGHT_FAR: [3]}
+
+
+def test_small_turns_are_solved_again_from_the_other_way_where_asked():
+    from landing_jax.warmstart import TurnClass
+
+    s = Status.SUCCESS
+    # Rows, not near far-turning landings: small turns of 0.25 left and 0.4 right on time,
+    # one of 1.5 left (the mirror rule's), and a small turn 0.3 s late (the t_f rule's).
+    e = _extremals([s] * 4, [1.0] * 4, [0.25, -0.4, 1.5, 0.3], [10.0, 10.0, 10.0, 10.3])
+    tf_pred, ratio = np.full(4, 10.0), np.full(4, 2.0)
+    got = classes(ExtremalCheck(opposite=True), e, tf_pred, ratio)
+    assert got == {TurnClass.RIGHT: [0, 2], TurnClass.LEFT: [1], TurnClass.RIGHT_FAR: [2, 3],
+                   TurnClass.LEFT_FAR: [3]}
+    assert classes(ExtremalCheck(opposite=False), e, tf_pred, ratio) == {
+        TurnClass.RIGHT: [2], TurnClass.RIGHT_FAR: [2, 3], TurnClass.LEFT_FAR: [3]}
 
 
 def test_small_turns_near_far_turning_landings_are_solved_again_from_both_far_classes():
@@ -159,11 +174,11 @@ def test_small_turns_near_far_turning_landings_are_solved_again_from_both_far_cl
     e = _extremals([s, s, s, Status.CONTINUATION_FAILED], [1.0] * 3 + [np.nan], [0.1, -0.2, 1.5, np.nan],
                    [10.0] * 3 + [np.nan])
     tf_pred, ratio = np.full(4, 10.0), np.array([1.0, 2.0, 1.0, 1.0])
-    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0, near=1.15), e, tf_pred, ratio)
+    got = classes(ExtremalCheck(turn=2.0, tf_margin=0.0, mirror=1.0, near=1.15, opposite=False), e, tf_pred, ratio)
     assert got == {TurnClass.SMALL: [3], TurnClass.LEFT_FAR: [0, 3], TurnClass.RIGHT_FAR: [0, 2, 3],
                    TurnClass.RIGHT: [2]}
     # Without the rule, or without the ratios, only the mirror rule and the failed row remain.
-    for check, r in ((ExtremalCheck(near=None), ratio), (ExtremalCheck(), None)):
+    for check, r in ((ExtremalCheck(near=None, opposite=False), ratio), (ExtremalCheck(opposite=False), None)):
         got = classes(check, e, tf_pred, r)
         assert got == {TurnClass.SMALL: [3], TurnClass.LEFT_FAR: [3], TurnClass.RIGHT_FAR: [2, 3],
                        TurnClass.RIGHT: [2]}
@@ -511,7 +526,7 @@ FAR_STATES = np.array([
 
 def test_rows_are_solved_again_from_far_turning_landings_and_the_cheaper_branch_kept():
     first = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=None))
-    without_near = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=ExtremalCheck(near=None)))
+    without_near = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=ExtremalCheck(near=None, opposite=False)))
     kept = landing_jax.solve(FAR_STATES, **OPTIONS)
     for sol in (first, without_near, kept):
         assert np.asarray(sol.success).all() and np.asarray(sol.fast_path).all(), sol.reasons
@@ -555,3 +570,24 @@ def test_a_solve_from_the_extremal_itself_as_guess_returns_that_extremal(states)
     assert np.all(np.asarray(again.iterations[:2]) <= 3)
     with pytest.raises(ValueError, match="expected y"):
         pipeline.from_guess(jnp.asarray(x0), jnp.asarray(y[:, :10]), jnp.asarray(tf))
+
+
+#: Row 388 of the cheapest-extremal study's seed 2916 (docs/results.md, "The cheapest
+#: extremal"): a small turn, +0.25 rad (25.5026), on time for the t_f network and not near
+#: far-turning landings (`far_ratio` 1.43), so no rule but `opposite` sees it; from the nearest
+#: landings turning the other way the check finds -1.50 rad (25.4976, 0.020% cheaper).
+OPPOSITE_STATE = np.array([2.4694609185307073, 0.6832015408633687, 46.43529232381776, 0.21446336893907114,
+                           -0.18287789880395078, 0.0566767521748317, 0.2732813592040846, -0.4297624204095307,
+                           -1.4229035795786669, 0.0, 0.0, 0.0])
+
+
+def test_small_turns_on_time_are_solved_again_from_the_other_way_and_the_cheaper_branch_kept():
+    without = landing_jax.solve(OPPOSITE_STATE, PROBLEM, WarmStart(check=ExtremalCheck(opposite=False)))
+    kept = landing_jax.solve(OPPOSITE_STATE, **OPTIONS)
+    for sol in (without, kept):
+        assert np.asarray(sol.success).all() and np.asarray(sol.fast_path).all(), sol.reasons
+    turn = lambda sol: float(np.asarray(sol.x[0, -1, 8] - sol.x[0, 0, 8]))
+    assert 0.0 < turn(without) < 0.5 and -2.0 < turn(kept) < -1.0
+    assert float(kept.cost[0]) < float(without.cost[0]) * (1 - 1e-4)
+    np.testing.assert_allclose(float(kept.cost[0]), 25.4976, rtol=1e-5)
+    assert np.asarray(landing_jax.verify(kept).passed).all()

@@ -87,6 +87,9 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray, far_ratio: np.ndarray | No
       landings of both sides;
     - rows whose t_f exceeds the predictor's by more than `check.tf_margin`: from the landings
       of each yaw-turn class (small, far left, far right) their extremal is not in;
+    - with `check.opposite`, rows whose extremal turns by at most `check.mirror` and (where
+      `check.tf_margin` is set) that are on time for it: from the landings that turn the other
+      way (`TurnClass.LEFT`, `RIGHT`);
     - rows that failed (but for bad input): from the landings of every class.
     """
     status, turn, tf = e["status"], e["turn"], e["p"][:, 0]
@@ -106,6 +109,12 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray, far_ratio: np.ndarray | No
         wanted[TurnClass.LEFT] = wide & (turn < 0)
         wanted[TurnClass.RIGHT_FAR] |= wide & (turn > 0)
         wanted[TurnClass.LEFT_FAR] |= wide & (turn < 0)
+    if check.opposite and check.mirror is not None:
+        small = ok & (np.abs(turn) <= check.mirror)
+        if check.tf_margin is not None:  # the late ones are solved from the far classes already
+            small &= tf <= tf_pred + check.tf_margin
+        wanted[TurnClass.RIGHT] = wanted.get(TurnClass.RIGHT, False) | (small & (turn >= 0))
+        wanted[TurnClass.LEFT] = wanted.get(TurnClass.LEFT, False) | (small & (turn < 0))
     if check.near is not None and far_ratio is not None:
         narrow = ok & (far_ratio <= check.near)
         if check.mirror is not None:

@@ -147,6 +147,10 @@ class ExtremalCheck(eqx.Module):
       2.44 rad turn, on time for the t_f rule, at a ratio of 1.02; row 611 of seed 2907, 0.19%
       cheaper, at 1.10). It
       costs 1.06x the time on 1000 S0 states (docs/results.md, "The cheapest extremal").
+    - `opposite`: rows whose extremal turns by at most `mirror`, on time for the `tf_margin`
+      rule (which solves the late ones from the far classes), are solved again from the
+      landings that turn the other way: row 388 of seed 2916 turns +0.25 rad, on time and not
+      near, and -1.50 rad from the nearest landings turning right is 0.020% cheaper.
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
     - `retry`: where an extra solve found a cheaper extremal, the `turn` and `mirror` rules
@@ -164,6 +168,7 @@ class ExtremalCheck(eqx.Module):
     tf_margin: float | None = eqx.field(static=True, default=0.0)
     mirror: float | None = eqx.field(static=True, default=1.0)
     near: float | None = eqx.field(static=True, default=1.15)
+    opposite: bool = eqx.field(static=True, default=True)
     trials: int = eqx.field(static=True, default=16)
     retry: int | None = eqx.field(static=True, default=64)
     outside: bool = eqx.field(static=True, default=True)
