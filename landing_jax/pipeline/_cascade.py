@@ -130,8 +130,9 @@ def extra_solves(check, e: dict, tf_pred: np.ndarray, far_ratio: np.ndarray | No
 
 def second_round(check, e: dict, replaced: np.ndarray, tried: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return the second round of the check's extra solves, (rows, turn classes, trial budgets):
-    the turn and mirror rules of `extra_solves` on the extremals that the first round's extra
-    solves put in place (`replaced` rows of `e`), for the (row, class) pairs not solved yet
+    the turn, mirror and opposite rules of `extra_solves` (the latter on every small turn: no
+    t_f rule here) on the extremals that the first round's extra solves put in place
+    (`replaced` rows of `e`), for the (row, class) pairs not solved yet
     (`tried`: {(row, class): verified} of the first round), with `check.trials`, and those
     that failed, once more with `check.retry` trials.
 
@@ -143,7 +144,7 @@ def second_round(check, e: dict, replaced: np.ndarray, tried: dict) -> tuple[np.
     """
     if check.retry is None or not replaced.size:
         return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
-    rules = ExtremalCheck(turn=check.turn, tf_margin=None, mirror=check.mirror, near=None)
+    rules = ExtremalCheck(turn=check.turn, tf_margin=None, mirror=check.mirror, near=None, opposite=check.opposite)
     sub = {k: v[replaced] for k, v in e.items()}
     rows, turns, budgets = [], [], []
     for r, c in extra_solves(rules, sub, np.zeros(replaced.size)):

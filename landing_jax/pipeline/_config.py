@@ -153,8 +153,8 @@ class ExtremalCheck(eqx.Module):
       near, and -1.50 rad from the nearest landings turning right is 0.020% cheaper.
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
-    - `retry`: where an extra solve found a cheaper extremal, the `turn` and `mirror` rules
-      are applied to it in a second round: its pairs not solved yet get `trials` trials, and
+    - `retry`: where an extra solve found a cheaper extremal, the `turn`, `mirror` and
+      `opposite` rules are applied to it in a second round: its pairs not solved yet get `trials` trials, and
       those that failed are solved once more with `retry` trials (None: no second round). Row
       700 of seed 2907 turns +4.75 rad after the first round, and its solve from the landings
       turning far right needs more than 16 trials to find the mirror, 0.017% cheaper.
