@@ -145,8 +145,8 @@ class ExtremalCheck(eqx.Module):
       from the far-turning landings of both sides: a far branch may exist where far-turning
       landings are as near as small-turning ones (row 325 of seed 2904, 0.24% cheaper by a
       2.44 rad turn, on time for the t_f rule, at a ratio of 1.02; row 611 of seed 2907, 0.19%
-      cheaper, at 1.10). It
-      costs 1.06x the time on 1000 S0 states (docs/results.md, "The cheapest extremal").
+      cheaper, at 1.10). It costs 1.06x the time on 1000 S0 states (docs/results.md, "The
+      cheapest extremal").
     - `opposite`: rows whose extremal turns by at most `mirror`, on time for the `tf_margin`
       rule (which solves the late ones from the far classes), are solved again from the
       landings that turn the other way: row 388 of seed 2916 turns +0.25 rad, on time and not
@@ -154,8 +154,9 @@ class ExtremalCheck(eqx.Module):
     - `trials`: the warm-march trials of such a solve (over all its starts): a march to an
       extremal that pays is a short one, and the long ones set the pace of the batch.
     - `retry`: where an extra solve found a cheaper extremal, the `turn`, `mirror` and
-      `opposite` rules are applied to it in a second round: its pairs not solved yet get `trials` trials, and
-      those that failed are solved once more with `retry` trials (None: no second round). Row
+      `opposite` rules are applied to it in a second round: its pairs not solved yet get
+      `trials` trials, and those that failed are solved once more with `retry` trials (None: no
+      second round). Row
       700 of seed 2907 turns +4.75 rad after the first round, and its solve from the landings
       turning far right needs more than 16 trials to find the mirror, 0.017% cheaper.
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
