@@ -48,8 +48,11 @@ class Execution(eqx.Module):
     # full pipeline's 48 into 12): against none (the minimum of 32 left no size below the
     # program's) 0.059-0.065 against 0.069-0.070 s/path at batch 256 and single states in a
     # median 0.34 against 0.57 s; sizes down to 2 were about as fast and compiled longer
-    # (docs/history.md, 17).
-    compaction: Compaction = Compaction((0.25, 0.0625), 8)
+    # (docs/history.md, 17). The half-size level (16 of 32 rows) is for the check's extra
+    # solves: about a third of them fail and run the whole trial budget, so a sub-batch
+    # rarely falls to 8 running rows before its end; 0.94x the time at batch 256 (median of
+    # 8 alternations; docs/history.md, 20).
+    compaction: Compaction = Compaction((0.5, 0.25, 0.0625), 8)
     rows: int = eqx.field(static=True, default=ROWS)
     fallback_rows: int = eqx.field(static=True, default=FALLBACK_ROWS)
     workers: int = eqx.field(static=True, default=1)
