@@ -28,6 +28,11 @@ from landing_jax.warmstart import default_library, load_library, save_library
 #: The problem of tests/test_pipeline.py, so that the fallback reuses its programs.
 PROBLEM = LandingProblem(n_times=20)
 OPTIONS = dict(problem=PROBLEM)
+#: The warm march before 31 nodes (41 nodes, the final solve's mesh adapted to its guess): some
+#: states below were found with it, and the first branch a march takes depends on its mesh. The
+#: rules are specified on the branches that march takes; the shipped one is then asked for the
+#: same cheapest extremals.
+MARCH_41 = dict(nodes=41, adapt_mesh=True)
 
 
 @pytest.fixture(scope="module")
@@ -469,23 +474,27 @@ def test_the_cheapest_extremal_check_replaces_a_costlier_first_branch():
 
 #: A state outside S0 (row 239 of `python experiments/studies/cheapest_extremal.py --n 256
 #: --seed 2903 --set outside`; no benchmark or other test draws that seed): far from the
-#: library's landings, the fast path turns -6.97 rad in yaw (cost 23.978), where the full
-#: pipeline's homotopies from the origin find a branch turning -5.35 rad (22.645).
+#: library's landings, the fast path with `MARCH_41` turns -6.97 rad in yaw (cost 23.978), where
+#: the full pipeline's homotopies from the origin find a branch turning -5.35 rad (22.645). (The
+#: shipped march's check finds that branch itself.)
 OUTSIDE_STATE = np.array([-19.567187136331043, 15.903638399475298, 36.9926482309479, 0.687460082018728,
                           -0.28466676808070135, -0.6546131595306304, 0.07633779837740828, -0.01935418179658699,
                           1.091207224034024, 0.20758000821347022, 0.03596441429907493, -0.4378879140121301])
 
 
 def test_outside_s0_the_full_pipeline_competes_and_the_cheaper_extremal_is_kept():
-    warm_only = landing_jax.solve(OUTSIDE_STATE, PROBLEM, WarmStart(check=ExtremalCheck(outside=False)))
-    kept = landing_jax.solve(OUTSIDE_STATE, **OPTIONS)
+    warm_only = landing_jax.solve(OUTSIDE_STATE, PROBLEM, WarmStart(check=ExtremalCheck(outside=False), **MARCH_41))
+    kept = landing_jax.solve(OUTSIDE_STATE, PROBLEM, WarmStart(**MARCH_41))
     full = landing_jax.solve(OUTSIDE_STATE, **OPTIONS, library=None)
+    shipped = landing_jax.solve(OUTSIDE_STATE, **OPTIONS)
     assert not np.asarray(kept.in_initial_set)[0]
     assert np.asarray(warm_only.success)[0] and np.asarray(kept.success)[0], kept.reasons
     assert np.asarray(warm_only.fast_path)[0] and not np.asarray(kept.fast_path)[0]  # which path solved it
     assert float(kept.cost[0]) < float(warm_only.cost[0]) * (1 - 1e-3)
     np.testing.assert_allclose(np.asarray(kept.cost), np.asarray(full.cost), rtol=1e-12)
     assert np.asarray(landing_jax.verify(kept).passed).all()
+    # The shipped march's own check finds that branch (a copy of it on another mesh, within 1e-7).
+    np.testing.assert_allclose(np.asarray(shipped.cost), np.asarray(full.cost), rtol=1e-7)
 
 
 #: An S0 state (row 658 of `python experiments/studies/cheapest_extremal.py --n 1000 --seed 2905`;
@@ -512,7 +521,7 @@ def test_a_row_turning_one_way_is_solved_from_the_other_way_and_the_cheaper_mirr
 
 #: Two S0 states (row 742 of `python experiments/studies/cheapest_extremal.py --n 1000 --seed
 #: 2905`, row 325 of `--seed 2904`; no benchmark or other test draws those seeds), each on time
-#: for the t_f network. The first turns -1.48 rad in yaw (16.5950); the march from the nearest
+#: for the t_f network. With `MARCH_41`: the first turns -1.48 rad in yaw (16.5950); the march from the nearest
 #: landing turning the other way crosses back to that branch, and one from a landing turning
 #: far the other way finds the mirror, +1.46 rad (16.5528). The second turns +0.08 rad
 #: (22.2954); far-turning landings are as near as small-turning ones (`far_ratio` 1.016), and
@@ -525,9 +534,11 @@ FAR_STATES = np.array([
 
 
 def test_rows_are_solved_again_from_far_turning_landings_and_the_cheaper_branch_kept():
-    first = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=None))
-    without_near = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=ExtremalCheck(near=None, opposite=False)))
-    kept = landing_jax.solve(FAR_STATES, **OPTIONS)
+    first = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=None, **MARCH_41))
+    without_near = landing_jax.solve(FAR_STATES, PROBLEM,
+                                     WarmStart(check=ExtremalCheck(near=None, opposite=False), **MARCH_41))
+    kept = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(**MARCH_41))
+    shipped = landing_jax.solve(FAR_STATES, **OPTIONS)
     for sol in (first, without_near, kept):
         assert np.asarray(sol.success).all() and np.asarray(sol.fast_path).all(), sol.reasons
     turn = lambda sol: np.asarray(sol.x[:, -1, 8] - sol.x[:, 0, 8])
@@ -537,6 +548,7 @@ def test_rows_are_solved_again_from_far_turning_landings_and_the_cheaper_branch_
     assert np.all(np.asarray(kept.cost) < np.asarray(first.cost) * (1 - 1e-3))
     np.testing.assert_allclose(np.asarray(kept.cost), [16.552821, 22.241010], rtol=1e-5)
     assert np.asarray(landing_jax.verify(kept).passed).all()
+    np.testing.assert_allclose(np.asarray(shipped.cost), np.asarray(kept.cost), rtol=1e-6)
 
 
 def test_a_solve_from_the_extremal_itself_as_guess_returns_that_extremal(states):

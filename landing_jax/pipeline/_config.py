@@ -185,7 +185,15 @@ class WarmStart(eqx.Module):
       per candidate (a march that gives up starts again from the next unused neighbour).
     - `by_turn`: draw the neighbours alternately from the landings that turn each way in yaw
       (`neighbours * attempts` must then be even).
-    - `nodes`: mesh nodes of the warm march; `march`: its step control (`WarmMarch`).
+    - `nodes`: mesh nodes of the warm march; `march`: its step control (`WarmMarch`). 31,
+      not 41: the march's Newton loops are most of the fast path's time, and their cost
+      grows with the nodes; the final solve on `LandingProblem.n_nodes` nodes is as strict.
+    - `adapt_mesh`: move the final solve's nodes to equidistribute the error estimate of the
+      march's solution before its Newton iterations. Off: that estimate is the coarse
+      march's interpolation error more than the solution's, and from a 31-node march the
+      adapted meshes left 4 of 1000 rows above `verify`'s segment defect of 1e-4 (seed 2916),
+      where the uniform mesh leaves none, with smaller defects than 41 nodes and the adapted
+      mesh (docs/history.md, 20).
     - `mesh_refinements`: refinement rounds of the final solve on `LandingProblem.n_nodes`
       nodes (the rows still above tol get the twice finer mesh, on `refine_fraction` of
       the batch).
@@ -197,7 +205,8 @@ class WarmStart(eqx.Module):
     neighbours: int = eqx.field(static=True, default=1)
     attempts: int = eqx.field(static=True, default=4)
     by_turn: bool = eqx.field(static=True, default=False)
-    nodes: int = eqx.field(static=True, default=41)
+    nodes: int = eqx.field(static=True, default=31)
+    adapt_mesh: bool = eqx.field(static=True, default=False)
     march: WarmMarch = WarmMarch(first_step=0.5)
     mesh_refinements: int = eqx.field(static=True, default=1)
     refine_fraction: float = eqx.field(static=True, default=0.125)

@@ -151,9 +151,10 @@ class LandingPipeline(eqx.Module):
 
     @property
     def warm_final_solver(self) -> CollocationSolver:
-        """The strict free-time solve of the fast path (its mesh first adapted to the guess)."""
+        """The strict free-time solve of the fast path (its mesh adapted to the guess first where
+        `WarmStart.adapt_mesh`)."""
         return self._solver(self.problem.tol, bc_tol=self.problem.bc_tol,
-                            max_mesh_refinements=self.warm.mesh_refinements, adapt_initial_mesh=True)
+                            max_mesh_refinements=self.warm.mesh_refinements, adapt_initial_mesh=self.warm.adapt_mesh)
 
     # ---- the fast path ----------------------------------------------------------------------
     def front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"], trial_budget: Int[Array, " B"]) -> Candidates:
