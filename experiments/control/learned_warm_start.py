@@ -94,6 +94,10 @@ def main():
                         help="Newton iterations per mesh round of the solve from the guess (default: shipped, 20)")
     parser.add_argument("--max-jacobians", type=int, default=None,
                         help="Jacobian evaluations per mesh round of the solve from the guess (default: shipped, 8)")
+    parser.add_argument("--uniform-mesh", action="store_true",
+                        help="the solve from the guess on its uniform nodes (WarmStart.adapt_mesh off, as the "
+                             "shipped fast path since e145f9b); default: its mesh adapted to the guess first, as in "
+                             "docs/control.md's runs")
     parser.add_argument("--resolution", type=float, default=0.05, help="the guess flights' save interval [s]")
     parser.add_argument("--rtol", type=float, default=1e-7, help="the guess flights' relative tolerance")
     args = parser.parse_args()
@@ -110,7 +114,8 @@ def main():
     execution = default_execution()
     guess_warm = dataclasses.replace(
         warm, refine_fraction=warm.refine_fraction if args.refine_fraction is None else args.refine_fraction,
-        mesh_refinements=warm.mesh_refinements if args.mesh_refinements is None else args.mesh_refinements)
+        mesh_refinements=warm.mesh_refinements if args.mesh_refinements is None else args.mesh_refinements,
+        adapt_mesh=not args.uniform_mesh)
     pipeline = LandingPipeline(problem, guess_warm, execution.linear_solver, execution.compaction)
 
     # the shipped solve, twice (the first compiles or loads its programs)

@@ -9,10 +9,10 @@ Each variant is a JSON object of `ExtremalCheck` fields (null for None), and opt
 process, per variant: the study's states through
 `landing_jax.solve(x0, warm_start=WarmStart(check=ExtremalCheck(**variant), **warm))`, every
 success checked by `landing_jax.verify` (its segment defects' median, 99th percentile and
-largest reported too), and the rows costlier by more than 1e-4 (relative) than the cheapest
-verified extremal of the study's `shipped` and `full` rows and the variant's own. One JSON line
-per variant, with the seconds it took (the first variant of a process compiles; compare times
-within one process).
+largest reported too), the successes the fast path solved, and the rows costlier by more than
+1e-4 (relative) than the cheapest verified extremal of the study's `shipped` and `full` rows and
+the variant's own. One JSON line per variant, with the seconds it took (the first variant of a
+process compiles; compare times within one process).
 """
 
 import argparse
@@ -54,6 +54,7 @@ def main(argv=None):
         excess = (cost - best) / best
         rows = np.flatnonzero(ok & (excess > args.rel))
         print(json.dumps({"variant": fields, "seconds": round(seconds, 1), "verified": int(ok.sum()),
+                          "fast_path": int(np.sum(np.asarray(sol.fast_path) & np.asarray(sol.success))),
                           "defect_p50_p99_max": [float(f"{q:.3g}") for q in np.quantile(defect, [0.5, 0.99, 1.0])],
                           "costlier": rows.tolist(), "excess": [round(float(e), 5) for e in excess[rows]],
                           "cheaper_than_known": int(np.sum(cost < known * (1 - args.rel)))}), flush=True)

@@ -188,12 +188,14 @@ class WarmStart(eqx.Module):
     - `nodes`: mesh nodes of the warm march; `march`: its step control (`WarmMarch`). 31,
       not 41: the march's Newton loops are most of the fast path's time, and their cost
       grows with the nodes; the final solve on `LandingProblem.n_nodes` nodes is as strict.
+      With the uniform final mesh, 0.79-0.80x the time of 41 nodes and the adapted mesh on
+      1000 states, the same extremals (docs/history.md, 20.4).
     - `adapt_mesh`: move the final solve's nodes to equidistribute the error estimate of the
       march's solution before its Newton iterations. Off: that estimate is the coarse
       march's interpolation error more than the solution's, and from a 31-node march the
       adapted meshes left 4 of 1000 rows above `verify`'s segment defect of 1e-4 (seed 2916),
-      where the uniform mesh leaves none, with smaller defects than 41 nodes and the adapted
-      mesh (docs/history.md, 20).
+      where the uniform mesh leaves none (and 2 of seed 2907's, late landings just above);
+      `solve_verified` solves such rows again on a finer mesh.
     - `mesh_refinements`: refinement rounds of the final solve on `LandingProblem.n_nodes`
       nodes (the rows still above tol get the twice finer mesh, on `refine_fraction` of
       the batch).

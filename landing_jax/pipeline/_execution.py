@@ -50,8 +50,8 @@ class Execution(eqx.Module):
     # median 0.34 against 0.57 s; sizes down to 2 were about as fast and compiled longer
     # (docs/history.md, 17). The half-size level (16 of 32 rows) is for the check's extra
     # solves: about a third of them fail and run the whole trial budget, so a sub-batch
-    # rarely falls to 8 running rows before its end; 0.94x the time at batch 256 (median of
-    # 8 alternations; docs/history.md, 20).
+    # rarely falls to 8 running rows before its end; 0.93x the time at batch 256 (mean of 3
+    # alternations), 10% more compile time (docs/history.md, 20.2).
     compaction: Compaction = Compaction((0.5, 0.25, 0.0625), 8)
     rows: int = eqx.field(static=True, default=ROWS)
     fallback_rows: int = eqx.field(static=True, default=FALLBACK_ROWS)
