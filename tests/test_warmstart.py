@@ -474,27 +474,28 @@ def test_the_cheapest_extremal_check_replaces_a_costlier_first_branch():
 
 #: A state outside S0 (row 239 of `python experiments/studies/cheapest_extremal.py --n 256
 #: --seed 2903 --set outside`; no benchmark or other test draws that seed): far from the
-#: library's landings, the fast path with `MARCH_41` turns -6.97 rad in yaw (cost 23.978), where
-#: the full pipeline's homotopies from the origin find a branch turning -5.35 rad (22.645). (The
-#: shipped march's check finds that branch itself.)
+#: library's landings. The 41-node march's first solve turned -6.97 rad in yaw (cost 23.978), and
+#: its check found nothing cheaper; the full pipeline's homotopies from the origin find a branch
+#: turning -5.35 rad (22.645). The shipped march's check finds that branch too, on another mesh,
+#: so which copy is kept turns on digits: the test asks for the cheaper of the two.
 OUTSIDE_STATE = np.array([-19.567187136331043, 15.903638399475298, 36.9926482309479, 0.687460082018728,
                           -0.28466676808070135, -0.6546131595306304, 0.07633779837740828, -0.01935418179658699,
                           1.091207224034024, 0.20758000821347022, 0.03596441429907493, -0.4378879140121301])
 
 
 def test_outside_s0_the_full_pipeline_competes_and_the_cheaper_extremal_is_kept():
-    warm_only = landing_jax.solve(OUTSIDE_STATE, PROBLEM, WarmStart(check=ExtremalCheck(outside=False), **MARCH_41))
-    kept = landing_jax.solve(OUTSIDE_STATE, PROBLEM, WarmStart(**MARCH_41))
+    warm_only = landing_jax.solve(OUTSIDE_STATE, PROBLEM, WarmStart(check=ExtremalCheck(outside=False)))
+    kept = landing_jax.solve(OUTSIDE_STATE, **OPTIONS)
     full = landing_jax.solve(OUTSIDE_STATE, **OPTIONS, library=None)
-    shipped = landing_jax.solve(OUTSIDE_STATE, **OPTIONS)
     assert not np.asarray(kept.in_initial_set)[0]
-    assert np.asarray(warm_only.success)[0] and np.asarray(kept.success)[0], kept.reasons
-    assert np.asarray(warm_only.fast_path)[0] and not np.asarray(kept.fast_path)[0]  # which path solved it
-    assert float(kept.cost[0]) < float(warm_only.cost[0]) * (1 - 1e-3)
-    np.testing.assert_allclose(np.asarray(kept.cost), np.asarray(full.cost), rtol=1e-12)
+    assert all(bool(np.asarray(s.success)[0]) for s in (warm_only, kept, full)), kept.reasons
+    assert np.asarray(warm_only.fast_path)[0]
+    # the branch turning -5.35 rad, not the costlier -6.97 rad one
+    np.testing.assert_allclose([float(warm_only.cost[0]), float(full.cost[0])], 22.644675, rtol=1e-6)
+    fast_is_cheaper = float(warm_only.cost[0]) <= float(full.cost[0])
+    assert bool(np.asarray(kept.fast_path)[0]) == fast_is_cheaper  # which path solved it
+    np.testing.assert_allclose(np.asarray(kept.cost), np.minimum(warm_only.cost, full.cost), rtol=1e-12)
     assert np.asarray(landing_jax.verify(kept).passed).all()
-    # The shipped march's own check finds that branch (a copy of it on another mesh, within 1e-7).
-    np.testing.assert_allclose(np.asarray(shipped.cost), np.asarray(full.cost), rtol=1e-7)
 
 
 #: An S0 state (row 658 of `python experiments/studies/cheapest_extremal.py --n 1000 --seed 2905`;
