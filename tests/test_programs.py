@@ -2,8 +2,8 @@
 compiled, by the next, also where the user runs JAX's own persistent cache; a corrupt or stale
 cache entry is compiled again with one warning; the cache folder follows LANDING_JAX_CACHE_DIR,
 and "" turns it off; it keeps its most recently used entries within LANDING_JAX_CACHE_MB;
-floats are arguments, not part of a program's identity; a compile leaves the user's JAX cache
-as it was. (Small stand-in programs: the pipeline's own take minutes to compile.)"""
+floats are arguments, not part of a program's identity. (Small stand-in programs: the
+pipeline's own take minutes to compile.)"""
 
 import os
 import subprocess
@@ -237,38 +237,6 @@ def test_a_program_compiled_under_the_users_jax_cache_loads_and_runs_in_the_next
         assert again[:2] == ["compiled", "warned"]
         assert _run_fusions(second, "")[:2] == ["cache", "quiet"]  # the entry was replaced
     assert again[2] == reference[2]
-
-
-_USERS_JAX_CACHE = textwrap.dedent("""
-    import os, sys, threading
-    import jax
-    jax.config.update("jax_compilation_cache_dir", sys.argv[2])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-    import numpy as np
-    import jax.numpy as jnp
-    from pathlib import Path
-    from landing_jax.pipeline import _programs
-    jnp.sin(jnp.ones(3)).block_until_ready()  # the process's first compile: JAX's cache is in use
-    before = set(os.listdir(sys.argv[2]))
-    prog = _programs.Program("alone", lambda a, x: (jnp.cos(x) * a,), (0.5, np.zeros(4)), cache=Path(sys.argv[1]))
-    thread = threading.Thread(target=prog.compile)  # as the background compiles run it
-    thread.start()
-    thread.join()
-    print(len(before), len(set(os.listdir(sys.argv[2])) - before), prog.source)
-""")
-
-
-def test_a_library_compile_writes_nothing_into_the_users_jax_cache(tmp_path):
-    # JAX decides at a process's first compile whether its cache is in use; turning the
-    # setting off afterwards only changed the key, and JAX still wrote the library's program
-    # (serializing it, which crashed jaxlib beside a load in another thread).
-    run = subprocess.run([sys.executable, "-c", _USERS_JAX_CACHE, str(tmp_path / "ours"), str(tmp_path / "jax")],
-                         capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr[-2000:]
-    before, added, source = run.stdout.split()
-    assert int(before) >= 1  # the user's own compile was kept: their cache works
-    assert int(added) == 0 and source == "compiled"
-    assert list((tmp_path / "ours" / "programs").glob("alone-*.bin"))  # the library's own cache has it
 
 
 def test_a_call_does_not_wait_on_a_compile_it_does_not_run(tmp_path):

@@ -29,7 +29,6 @@ import atexit
 import contextlib
 import functools
 import hashlib
-import math
 import os
 import pickle
 import queue
@@ -169,8 +168,7 @@ def _register_handlers() -> None:
 
 class _RunsOrALoad:
     """Executables run at once in several threads, but deserializing one while another runs
-    crashes jaxlib (0.10), and so can serializing one beside a load: runs share this guard,
-    and a load or a store's serialization holds it alone (a reader-writer
+    crashes jaxlib (0.10): runs share this guard, and a load holds it alone (a reader-writer
     lock; a waiting load goes before new runs, so that two busy threads cannot starve it)."""
 
     def __init__(self):
@@ -326,8 +324,7 @@ class Program:
         from jax.experimental import serialize_executable
 
         try:
-            with _GUARD.loading():  # serializing while another thread deserializes can crash jaxlib too
-                payload, in_tree, out_tree = serialize_executable.serialize(compiled)
+            payload, in_tree, out_tree = serialize_executable.serialize(compiled)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
             with open(tmp, "wb") as fh:
@@ -364,24 +361,14 @@ class Program:
             return jax.block_until_ready(self._compiled(*inputs))
 
 
-@contextlib.contextmanager
 def _without_jax_cache():
-    """JAX's own persistent cache kept out of this thread's compile, the user's setting left
-    as it is for everything else. An executable that JAX loads from its cache serializes
-    into an entry that loads but lacks functions when run (jaxlib 0.10: "Function ... not
-    found"); and JAX writing its entry serializes the executable, which crashes jaxlib while
-    another thread deserializes a program (a segfault seen in the suite).
-
-    `enable_compilation_cache(False)` alone does not do it: JAX decides once per process, at
-    its first compile, whether its cache is used, and the setting then only changes the key,
-    so the entry was still written (and a later compile in the same context could read it).
-    So: no entry is written (the minimum compile time to store one is infinite), and the key
-    includes the metadata, which no entry written before this change was stored under."""
+    """JAX's own persistent cache off for this thread's compile: an executable that JAX loads
+    from it serializes into an entry that loads but lacks functions when run (jaxlib 0.10:
+    "Function ... not found"), so the library's programs are always compiled for real. The
+    user's setting is left as it is for everything else."""
     from jax._src import config
 
-    with (config.enable_compilation_cache(False), config.persistent_cache_min_compile_time_secs(math.inf),
-          config.compilation_cache_include_metadata_in_key(True)):
-        yield
+    return config.enable_compilation_cache(False)
 
 
 def fields_of(cls) -> Callable:
