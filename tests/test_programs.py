@@ -2,8 +2,8 @@
 compiled, by the next, also where the user runs JAX's own persistent cache; a corrupt or stale
 cache entry is compiled again with one warning; the cache folder follows LANDING_JAX_CACHE_DIR,
 and "" turns it off; it keeps its most recently used entries within LANDING_JAX_CACHE_MB;
-floats are arguments, not part of a program's identity. (Small stand-in programs: the
-pipeline's own take minutes to compile.)"""
+floats are arguments, not part of a program's identity; a compile leaves the user's JAX cache
+as it was. (Small stand-in programs: the pipeline's own take minutes to compile.)"""
 
 import os
 import subprocess
@@ -239,6 +239,38 @@ def test_a_program_compiled_under_the_users_jax_cache_loads_and_runs_in_the_next
     assert again[2] == reference[2]
 
 
+_USERS_JAX_CACHE = textwrap.dedent("""
+    import os, sys, threading
+    import jax
+    jax.config.update("jax_compilation_cache_dir", sys.argv[2])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    import numpy as np
+    import jax.numpy as jnp
+    from pathlib import Path
+    from landing_jax.pipeline import _programs
+    jnp.sin(jnp.ones(3)).block_until_ready()  # the process's first compile: JAX's cache is in use
+    before = set(os.listdir(sys.argv[2]))
+    prog = _programs.Program("alone", lambda a, x: (jnp.cos(x) * a,), (0.5, np.zeros(4)), cache=Path(sys.argv[1]))
+    thread = threading.Thread(target=prog.compile)  # as the background compiles run it
+    thread.start()
+    thread.join()
+    print(len(before), len(set(os.listdir(sys.argv[2])) - before), prog.source)
+""")
+
+
+def test_a_library_compile_writes_nothing_into_the_users_jax_cache(tmp_path):
+    # JAX decides at a process's first compile whether its cache is in use; turning the
+    # setting off afterwards only changed the key, and JAX still wrote the library's program
+    # (serializing it, which crashed jaxlib beside a load in another thread).
+    run = subprocess.run([sys.executable, "-c", _USERS_JAX_CACHE, str(tmp_path / "ours"), str(tmp_path / "jax")],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    before, added, source = run.stdout.split()
+    assert int(before) >= 1  # the user's own compile was kept: their cache works
+    assert int(added) == 0 and source == "compiled"
+    assert list((tmp_path / "ours" / "programs").glob("alone-*.bin"))  # the library's own cache has it
+
+
 def test_a_call_does_not_wait_on_a_compile_it_does_not_run(tmp_path):
     # Every `solve` hands its programs to the background compiler again; one of them still
     # compiling there must not hold up the call (a single state waited 28 s on `full`).
@@ -275,9 +307,9 @@ def test_a_program_needed_later_is_loaded_from_the_cache_when_first_called(tmp_p
 
 
 def test_a_load_waits_while_a_program_runs():
-    from landing_jax.pipeline._programs import _RunsOrALoad
+    from landing_jax.pipeline._programs import _XlaGuard
 
-    guard, loaded, events = _RunsOrALoad(), threading.Event(), []
+    guard, loaded, events = _XlaGuard(), threading.Event(), []
 
     def load():
         with guard.loading():
@@ -292,3 +324,62 @@ def test_a_load_waits_while_a_program_runs():
     assert loaded.wait(10)
     thread.join(10)
     assert events == ["run ends", "load"]
+
+
+def test_a_store_is_put_off_while_a_compile_runs_and_made_when_the_last_one_ends(tmp_path):
+    # Serializing an executable beside other work crashed jaxlib in the suite: a store never
+    # runs beside a compile, and never waits for one either.
+    from landing_jax.pipeline._programs import _GUARD, store_compiled
+
+    other_compile, release, done = threading.Event(), threading.Event(), threading.Event()
+
+    def compiling_elsewhere():
+        with _GUARD.compiling():
+            other_compile.set()
+            release.wait(60)
+        done.set()
+
+    thread = threading.Thread(target=compiling_elsewhere)
+    thread.start()
+    assert other_compile.wait(10)
+    prog = _program(tmp_path, name="deferred")
+    (out,) = prog(Scale(3.0), np.arange(5.0))  # compiled and run while the other compile goes on
+    np.testing.assert_array_equal(out, 3.0 * np.arange(5.0) ** 2)
+    assert prog.source == "compiled" and not prog.cached()
+    release.set()
+    assert done.wait(10)
+    thread.join(10)
+    store_compiled()  # what the compile that ends last does
+    assert prog.cached()
+
+
+def test_the_guard_lets_a_store_in_only_without_compiles_and_runs():
+    from landing_jax.pipeline._programs import _XlaGuard
+
+    guard = _XlaGuard()
+    with guard.compiling(), guard.storing() as alone:
+        assert not alone
+    with guard.running(), guard.compiling():  # a background compile beside a call's runs
+        pass
+    with guard.storing() as alone:
+        assert alone
+
+
+def _twice(x):
+    return 2 * x
+
+
+def test_a_configuration_sent_to_a_worker_keeps_its_programs_identity():
+    # A cluster's task is pickled by value: the shipped problem (its t_f network's activation)
+    # must describe itself the same there, or every worker compiles its own stages.
+    import cloudpickle
+
+    from landing_jax.pipeline import LandingProblem
+    from landing_jax.pipeline._programs import _describe_static, is_dynamic
+
+    problem = LandingProblem()
+    static = lambda p: _describe_static(eqx.partition(p, is_dynamic)[1])
+    assert static(cloudpickle.loads(cloudpickle.dumps(problem))) == static(problem)
+    # Functions are told apart by their code, not only their name.
+    assert _describe_static([lambda x: x + 1]) != _describe_static([lambda x: x + 2])
+    assert _describe_static([cloudpickle.loads(cloudpickle.dumps(_twice))]) == _describe_static([_twice])

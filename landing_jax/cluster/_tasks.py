@@ -15,6 +15,19 @@ from ._engine import Cluster, _distributed
 from ._worker import call
 
 
+def _as_numpy(args: tuple) -> tuple:
+    """`args` with every JAX array a NumPy array: a task's arguments are unpickled on the worker
+    before `call` sets it up, and a float64 JAX array unpickled there before `jax_enable_x64` is
+    on comes back as float32 (the t_f network of a `LandingProblem` did: the worker compiled its
+    own programs, and its answers differed from the driver's by 2e-9). NumPy keeps the dtype."""
+    import equinox as eqx
+    import jax
+    import numpy as np
+
+    return jax.tree.map(lambda leaf: np.asarray(leaf) if eqx.is_array(leaf) and not isinstance(leaf, np.ndarray)
+                        else leaf, args)
+
+
 def run_unordered(cluster: Cluster, fn: Callable[..., Any], items: Iterable[tuple], name: str
                   ) -> Iterator[Any]:
     """Run `fn(*args)` on the workers for each `args` of `items`, one task each; yield the
@@ -24,7 +37,7 @@ def run_unordered(cluster: Cluster, fn: Callable[..., Any], items: Iterable[tupl
     distributed = _distributed()
     token = uuid.uuid4().hex[:8]
     futures = [
-        cluster.client.submit(call, cluster.setup, fn, *args, key=f"landing-jax-{name}-{i:05d}-{token}",
+        cluster.client.submit(call, cluster.setup, fn, *_as_numpy(args), key=f"landing-jax-{name}-{i:05d}-{token}",
                               pure=False)
         for i, args in enumerate(items)
     ]

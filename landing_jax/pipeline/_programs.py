@@ -29,12 +29,14 @@ import atexit
 import contextlib
 import functools
 import hashlib
+import math
 import os
 import pickle
 import queue
 import re
 import threading
 import time
+import types
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -147,9 +149,28 @@ def _machine() -> str:
                      str(jax.config.jax_enable_x64), _cpu_features()])
 
 
+def _describe_leaf(leaf) -> str:
+    """A static leaf's description: a Python function by its module, name and code (two
+    lambdas differ, and a function pickled by value to another process, as a cluster's task
+    is, keeps it); anything else by its repr."""
+    fn = getattr(leaf, "__wrapped__", leaf)
+    if isinstance(fn, types.FunctionType):
+        return f"<function {fn.__module__}.{fn.__qualname__} {_code_digest(fn.__code__)}>"
+    return repr(leaf)
+
+
+def _code_digest(code: types.CodeType) -> str:
+    # Nested code objects (a lambda's) by their own digest: their repr holds a file path.
+    digest = hashlib.sha256(code.co_code + repr(code.co_names).encode())
+    for const in code.co_consts:
+        digest.update((_code_digest(const) if isinstance(const, types.CodeType) else repr(const)).encode())
+    return digest.hexdigest()[:16]
+
+
 def _describe_static(static) -> str:
     """A description of the non-array part of the arguments that is stable across processes."""
-    text = repr(jax.tree.structure(static, is_leaf=lambda x: x is None)) + repr(jax.tree.leaves(static))
+    leaves = "[" + ", ".join(map(_describe_leaf, jax.tree.leaves(static))) + "]"
+    text = repr(jax.tree.structure(static, is_leaf=lambda x: x is None)) + leaves
     return re.sub(r" at 0x[0-9a-fA-F]+", "", text)
 
 
@@ -166,47 +187,76 @@ def _register_handlers() -> None:
     jax.jit(jnp.linalg.solve).lower(np.eye(2), np.ones(2))
 
 
-class _RunsOrALoad:
-    """Executables run at once in several threads, but deserializing one while another runs
-    crashes jaxlib (0.10): runs share this guard, and a load holds it alone (a reader-writer
-    lock; a waiting load goes before new runs, so that two busy threads cannot starve it)."""
+class _XlaGuard:
+    """What jaxlib (0.10) cannot do at once in one process, kept apart (a condition variable).
+
+    Deserializing an executable while another runs crashes it, and serializing one beside
+    other work did too (three segfaults in the suite, each while a second set of programs
+    compiled beside the first: a serialization beside a load, then inside the library's own
+    serialization with neither a load nor a run beside it, docs/history.md 20.6). So:
+    - runs go on at once, and beside compiles (a background compile beside a call's runs is
+      the design);
+    - a load holds the guard alone among runs, loads and stores, but goes on beside a compile
+      (a call must not wait a minute for a program it loads in a fraction of a second);
+    - a store (serialization) holds it alone, with no compile either; it is attempted only
+      when no compile is running (`storing` yields False otherwise, and the store waits for
+      the compile that ends last), so it never waits for a compile.
+    A waiting load or store goes before new runs and compiles, so that busy threads cannot
+    starve it."""
 
     def __init__(self):
         self._cond = threading.Condition()
         self._running = 0
-        self._loading = False
+        self._compiling = 0
+        self._exclusive = False
         self._waiting = 0
 
     @contextlib.contextmanager
-    def running(self):
+    def _shared(self, counter: str):
         with self._cond:
-            while self._loading or self._waiting:
+            while self._exclusive or self._waiting:
                 self._cond.wait()
-            self._running += 1
+            setattr(self, counter, getattr(self, counter) + 1)
         try:
             yield
         finally:
             with self._cond:
-                self._running -= 1
+                setattr(self, counter, getattr(self, counter) - 1)
                 self._cond.notify_all()
+
+    def running(self):
+        return self._shared("_running")
+
+    def compiling(self):
+        return self._shared("_compiling")
 
     @contextlib.contextmanager
-    def loading(self):
+    def _alone(self, also_compiles: bool):
         with self._cond:
+            if also_compiles and self._compiling:
+                yield False
+                return
             self._waiting += 1
-            while self._loading or self._running:
+            while self._exclusive or self._running or (also_compiles and self._compiling):
                 self._cond.wait()
             self._waiting -= 1
-            self._loading = True
+            self._exclusive = True
         try:
-            yield
+            yield True
         finally:
             with self._cond:
-                self._loading = False
+                self._exclusive = False
                 self._cond.notify_all()
 
+    def loading(self):
+        return self._alone(also_compiles=False)
 
-_GUARD = _RunsOrALoad()
+    def storing(self):
+        """Yields whether the guard is held (False, at once, while a compile runs)."""
+        return self._alone(also_compiles=True)
+
+
+_GUARD = _XlaGuard()
 
 
 class Program:
@@ -293,13 +343,15 @@ class Program:
         with self._lock:
             if self._compiled is None:
                 t0 = time.perf_counter()
-                with _without_jax_cache():
+                with _GUARD.compiling(), _without_jax_cache():
                     compiled = jax.jit(self._flat).lower(*self._avals).compile()
                 path = self._path()
                 if path is not None:
-                    self._store(path, compiled)
+                    with _UNSTORED_LOCK:
+                        _UNSTORED.append((path, compiled))
                 self._compiled, self.source = compiled, "compiled"
                 self.seconds = time.perf_counter() - t0
+        store_compiled()
         return self
 
     def _load(self, path: Path):
@@ -319,21 +371,6 @@ class Program:
             _warn_once(f"landing_jax: ignoring the cached program {path.name} ({type(error).__name__}: "
                        f"{error}); compiling it again")
             return None
-
-    def _store(self, path: Path, compiled) -> None:
-        from jax.experimental import serialize_executable
-
-        try:
-            payload, in_tree, out_tree = serialize_executable.serialize(compiled)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-            with open(tmp, "wb") as fh:
-                pickle.dump((_FORMAT, payload, in_tree, out_tree), fh)
-            os.replace(tmp, path)  # atomic: a reader sees the old entry, or the whole new one
-            prune(path.parent, cache_limit(), keep=path)
-        except Exception as error:  # noqa: BLE001 - a cache that cannot be written only costs time
-            _warn_once(f"landing_jax: could not store the compiled program {path.name} "
-                       f"({type(error).__name__}: {error})")
 
     def __call__(self, *args):
         self.compile()
@@ -361,14 +398,61 @@ class Program:
             return jax.block_until_ready(self._compiled(*inputs))
 
 
+@contextlib.contextmanager
 def _without_jax_cache():
-    """JAX's own persistent cache off for this thread's compile: an executable that JAX loads
-    from it serializes into an entry that loads but lacks functions when run (jaxlib 0.10:
-    "Function ... not found"), so the library's programs are always compiled for real. The
-    user's setting is left as it is for everything else."""
+    """JAX's own persistent cache kept out of this thread's compile, the user's setting left
+    as it is for everything else. An executable that JAX loads from its cache serializes
+    into an entry that loads but lacks functions when run (jaxlib 0.10: "Function ... not
+    found", seen in the suite); and JAX writing its entry serializes the executable beside
+    whatever the other threads do (a segfault seen in the suite, beside a load).
+
+    `enable_compilation_cache(False)` alone does not do it: JAX decides once per process, at
+    its first compile, whether its cache is used, and the setting then only changes the key,
+    so the entry was still written (and a later compile in the same context read it). So: no
+    entry is written (the minimum compile time to store one is infinite), and the key
+    includes the metadata, which no entry written before this change was stored under."""
     from jax._src import config
 
-    return config.enable_compilation_cache(False)
+    with (config.enable_compilation_cache(False), config.persistent_cache_min_compile_time_secs(math.inf),
+          config.compilation_cache_include_metadata_in_key(True)):
+        yield
+
+
+#: Programs compiled and not yet written to the disk cache: (path, executable).
+_UNSTORED: list = []
+_UNSTORED_LOCK = threading.Lock()
+
+
+def store_compiled() -> None:
+    """Write the programs compiled so far into the disk cache, where no compile runs now
+    (serializing beside one can crash jaxlib, `_XlaGuard`); else the compile that ends last
+    writes them. Called at the end of every compile and at exit."""
+    from jax.experimental import serialize_executable
+
+    with _GUARD.storing() as alone:
+        if not alone:
+            return
+        with _UNSTORED_LOCK:
+            items = list(_UNSTORED)
+            _UNSTORED.clear()
+        serialized = []
+        for path, compiled in items:
+            try:
+                serialized.append((path, serialize_executable.serialize(compiled)))
+            except Exception as error:  # noqa: BLE001 - a cache that cannot be written only costs time
+                _warn_once(f"landing_jax: could not store the compiled program {path.name} "
+                           f"({type(error).__name__}: {error})")
+    for path, (payload, in_tree, out_tree) in serialized:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+            with open(tmp, "wb") as fh:
+                pickle.dump((_FORMAT, payload, in_tree, out_tree), fh)
+            os.replace(tmp, path)  # atomic: a reader sees the old entry, or the whole new one
+            prune(path.parent, cache_limit(), keep=path)
+        except Exception as error:  # noqa: BLE001
+            _warn_once(f"landing_jax: could not store the compiled program {path.name} "
+                       f"({type(error).__name__}: {error})")
 
 
 def fields_of(cls) -> Callable:
@@ -469,6 +553,7 @@ def _finish_compiles() -> None:
         except queue.Empty:
             break
     _QUEUE_IDLE.wait()
+    store_compiled()
 
 
 def wait_for_background_compiles() -> None:

@@ -185,12 +185,28 @@ def reference_linear_predictor() -> LinearTfPredictor:
     )
 
 
-ACTIVATIONS: dict[str, Callable[[Array], Array]] = {
-    "tanh": jnp.tanh,
-    "softplus": jax.nn.softplus,
-    "relu": jax.nn.relu,
-    "silu": jax.nn.silu,
-}
+# Plain functions of this module, not jnp.tanh and the like themselves: those are jitted
+# functions, which a cluster's task (pickled by value) brings to a worker without their name,
+# so the compiled programs' key, which names the activation, differed there and every worker
+# compiled its own stages (one ulp off the driver's answers, on one core). These pickle by
+# reference and trace to the same operations.
+def tanh(x: Array) -> Array:
+    return jnp.tanh(x)
+
+
+def softplus(x: Array) -> Array:
+    return jax.nn.softplus(x)
+
+
+def relu(x: Array) -> Array:
+    return jax.nn.relu(x)
+
+
+def silu(x: Array) -> Array:
+    return jax.nn.silu(x)
+
+
+ACTIVATIONS: dict[str, Callable[[Array], Array]] = {"tanh": tanh, "softplus": softplus, "relu": relu, "silu": silu}
 
 
 class MLPTfPredictor(AbstractTfPredictor):
