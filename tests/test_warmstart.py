@@ -28,11 +28,6 @@ from landing_jax.warmstart import default_library, load_library, save_library
 #: The problem of tests/test_pipeline.py, so that the fallback reuses its programs.
 PROBLEM = LandingProblem(n_times=20)
 OPTIONS = dict(problem=PROBLEM)
-#: The warm march before 31 nodes (41 nodes, the final solve's mesh adapted to its guess): some
-#: states below were found with it, and the first branch a march takes depends on its mesh. The
-#: rules are specified on the branches that march takes; the shipped one is then asked for the
-#: same cheapest extremals.
-MARCH_41 = dict(nodes=41, adapt_mesh=True)
 
 
 @pytest.fixture(scope="module")
@@ -234,6 +229,50 @@ def test_the_cheaper_verified_of_two_solves_is_kept():
     np.testing.assert_array_equal(first["status"], [s] * 4)
     np.testing.assert_array_equal(first["turn"], [3.0, -3.0, 3.0, -3.0])
 
+
+
+class _MadeUpStages:
+    """`Stages` whose `warm` returns made-up extremals by the class it starts from: the first
+    solve (any landing) turns +1.5 rad at cost 2; from the landings turning right, -1.6 rad at
+    1.5; from those turning left, +1.4 rad at 1.2; the far classes fail."""
+
+    rows, full_budget = 4, 48
+    made = {0: (Status.SUCCESS, 2.0, 1.5), -1: (Status.SUCCESS, 1.5, -1.6), 1: (Status.SUCCESS, 1.2, 1.4)}
+
+    def __init__(self):
+        self.calls = []
+
+    def warm(self, x0, turn, budget):
+        import types
+
+        self.calls.append((np.asarray(turn).copy(), np.asarray(budget).copy()))
+        fail = (Status.CONTINUATION_FAILED, np.nan, np.nan)
+        status, cost, yaw = (np.array(v) for v in zip(*[self.made.get(int(c), fail) for c in turn]))
+        return types.SimpleNamespace(**_extremals(status, cost, yaw, np.full(len(turn), 10.0)))
+
+
+def test_the_fast_path_tells_a_recorder_what_each_part_solved():
+    import types
+
+    from landing_jax.pipeline._cascade import fast_path
+    from landing_jax.warmstart import TurnClass
+
+    x0, execution, tf_pred = np.zeros((2, 12)), types.SimpleNamespace(workers=1), np.full(2, 100.0)
+    parts = []
+    record = lambda part, e, **v: parts.append((part, e["cost"].copy(), {k: np.asarray(a) for k, a in v.items()
+                                                                           if k != "other"}))
+    e = fast_path(_MadeUpStages(), x0, execution, ExtremalCheck(), tf_pred, record=record)
+    assert [p for p, _, _ in parts] == ["first", "first_round", "second_round"]
+    np.testing.assert_array_equal(parts[0][1], [2.0, 2.0])  # the first solve
+    first_round = parts[1][2]
+    assert sorted(zip(first_round["rows"].tolist(), first_round["turn"].tolist())) == sorted(
+        (r, c) for r in (0, 1) for c in (TurnClass.RIGHT, TurnClass.RIGHT_FAR))  # the mirror rule of +1.5
+    assert (first_round["budget"] == 16).all()
+    np.testing.assert_array_equal(parts[1][1], [1.5, 1.5])  # -1.6 kept
+    assert set(parts[2][2]["turn"].tolist()) == {TurnClass.LEFT, TurnClass.LEFT_FAR}  # the rule on -1.6
+    np.testing.assert_array_equal(e["cost"], [1.2, 1.2])
+    unrecorded = fast_path(_MadeUpStages(), x0, execution, ExtremalCheck(), tf_pred)
+    np.testing.assert_array_equal(unrecorded["cost"], e["cost"])
 
 def _two_warm_starts(library):
     """(bvp, x0, tau, x_start, y, tf, solver): two states of S0, each with its nearest library
@@ -520,37 +559,32 @@ def test_a_row_turning_one_way_is_solved_from_the_other_way_and_the_cheaper_mirr
     assert np.asarray(landing_jax.verify(kept).passed).all()
 
 
-#: Two S0 states (row 742 of `python experiments/studies/cheapest_extremal.py --n 1000 --seed
-#: 2905`, row 325 of `--seed 2904`; no benchmark or other test draws those seeds), each on time
-#: for the t_f network. With `MARCH_41`: the first turns -1.48 rad in yaw (16.5950); the march from the nearest
-#: landing turning the other way crosses back to that branch, and one from a landing turning
-#: far the other way finds the mirror, +1.46 rad (16.5528). The second turns +0.08 rad
-#: (22.2954); far-turning landings are as near as small-turning ones (`far_ratio` 1.016), and
-#: from them the check finds -2.44 rad (22.2410).
+#: Two S0 states (row 649 of `python experiments/studies/cheapest_extremal.py --n 1000 --seed
+#: 2916`, row 611 of `--seed 2907`; no benchmark or other test draws those seeds), each on time
+#: for the t_f network. The first solve of the first turns +1.79 rad in yaw (16.33508); from
+#: the landings turning the other way the check finds its mirror, -1.78 rad (16.31206). The
+#: second turns +0.21 rad (33.57583), and no rule but the near one asks about it (its
+#: far-turning landings are near); from those the check finds -3.78 rad (33.51132).
 FAR_STATES = np.array([
-    [-2.829232463526248, 9.178102193308469, 16.229286456698876, 0.02190317429014832, 0.03832807971351726,
-     -0.38286157906443097, -0.01319654873850129, 0.07107538811667469, 1.8685516587345887, 0.0, 0.0, 0.0],
-    [-2.2093467686130097, 1.627760112706964, 32.990420700311034, 0.26517018083679456, 0.33201206365760405,
-     -0.061283795254894136, -0.11720391284423681, 0.29706703997903006, 2.6906878380704686, 0.0, 0.0, 0.0]])
+    [7.08953774172484, 6.239012826198508, 14.476258869794854, -0.3133790345859129, -0.13040723894882622,
+     -0.12713653520494916, 0.002676626933610482, 0.10061068338780987, 0.6062014735720389, 0.0, 0.0, 0.0],
+    [-7.165344415142818, 9.110916251958209, 85.1997306796529, 0.32015342453441575, 0.25292379722148484,
+     -0.017464382789671662, 0.505197142770111, 0.2706500126864082, -2.6838488370521785, 0.0, 0.0, 0.0]])
 
 
 def test_rows_are_solved_again_from_far_turning_landings_and_the_cheaper_branch_kept():
-    first = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=None, **MARCH_41))
-    without_near = landing_jax.solve(FAR_STATES, PROBLEM,
-                                     WarmStart(check=ExtremalCheck(near=None, opposite=False), **MARCH_41))
-    kept = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(**MARCH_41))
-    shipped = landing_jax.solve(FAR_STATES, **OPTIONS)
+    first = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=None))
+    without_near = landing_jax.solve(FAR_STATES, PROBLEM, WarmStart(check=ExtremalCheck(near=None)))
+    kept = landing_jax.solve(FAR_STATES, **OPTIONS)
     for sol in (first, without_near, kept):
         assert np.asarray(sol.success).all() and np.asarray(sol.fast_path).all(), sol.reasons
     turn = lambda sol: np.asarray(sol.x[:, -1, 8] - sol.x[:, 0, 8])
-    assert -2.0 < turn(first)[0] < -1.0 and abs(turn(first)[1]) < 0.5
-    assert 1.0 < turn(without_near)[0] < 2.0 and abs(turn(without_near)[1]) < 0.5  # the mirror rule's
-    assert 1.0 < turn(kept)[0] < 2.0 and turn(kept)[1] < -2.0  # and the near rule's
+    assert 1.0 < turn(first)[0] < 2.0 and abs(turn(first)[1]) < 0.5
+    assert -2.0 < turn(without_near)[0] < -1.0 and abs(turn(without_near)[1]) < 0.5  # the mirror rule's
+    assert -2.0 < turn(kept)[0] < -1.0 and turn(kept)[1] < -2.0  # and the near rule's
     assert np.all(np.asarray(kept.cost) < np.asarray(first.cost) * (1 - 1e-3))
-    np.testing.assert_allclose(np.asarray(kept.cost), [16.552821, 22.241010], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(kept.cost), [16.312062, 33.511315], rtol=1e-5)
     assert np.asarray(landing_jax.verify(kept).passed).all()
-    np.testing.assert_allclose(np.asarray(shipped.cost), np.asarray(kept.cost), rtol=1e-6)
-
 
 def test_a_solve_from_the_extremal_itself_as_guess_returns_that_extremal(states):
     # `LandingPipeline.from_guess` (for learned warm starts): given the solution's own (x,

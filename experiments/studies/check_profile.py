@@ -4,7 +4,7 @@
     python experiments/studies/check_profile.py ce_2907.npz ce_2908.npz ce_2916.npz
 
 On the states of each study written by `cheapest_extremal.py`, in one process: `landing_jax.solve`
-with the cascade's fast path replaced by a copy of the shipped one (`_cascade.fast_path`: the
+with a recorder given to the cascade's fast path (`_cascade.fast_path(..., record=)`: the
 first solve, the check's first round, its second round) that times each part and keeps every
 (row, class) pair of the first round. Per study, one JSON object:
 
@@ -41,40 +41,25 @@ def main(argv=None):
     parser.add_argument("studies", nargs="+")
     args = parser.parse_args(argv)
     rec = {}
+    shipped = cascade.fast_path
+
+    def record(part, e, **values):
+        now = time.perf_counter()
+        rec[f"{part}_s"], rec["t"] = now - rec["t"], now
+        if part == "first":
+            rec["first"] = {k: v.copy() for k, v in e.items()}
+        elif part == "first_round":
+            rec.update(rows=values["rows"], turn=values["turn"], other=values["other"], after=e["cost"].copy())
+        else:
+            rec["second_pairs"] = int(values["rows"].size)
 
     def fast_path(stages, x0, execution, check, tf_pred, far_ratio=None):
-        size, workers = stages.rows, execution.workers
-        t = time.perf_counter()
-        e = cascade.run_chunks(stages.warm, x0, size, workers, np.zeros(x0.shape[0], np.int32),
-                               np.full(x0.shape[0], stages.full_budget, np.int32))
-        rec["first_s"] = time.perf_counter() - t
-        first = {k: v.copy() for k, v in e.items()}
-        extra = cascade.extra_solves(check, e, tf_pred, far_ratio)
-        rows = np.concatenate([r for r, _ in extra])
-        turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
-        t = time.perf_counter()
-        budget = np.full(rows.size, check.trials, np.int32)
-        other = cascade.run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
-        rec["round_s"] = time.perf_counter() - t
-        start = 0
-        for r, _ in extra:
-            cascade.keep_cheaper(e, r, {k: v[start : start + r.size] for k, v in other.items()})
-            start += r.size
-        tried = dict(zip(zip(rows.tolist(), turn.tolist()), (other["status"] == Status.SUCCESS).tolist()))
-        replaced = np.flatnonzero(e["cost"] < first["cost"])
-        rec.update(first=first, rows=rows, turn=turn, other=other, after=e["cost"].copy(), check=check,
-                   tf_pred=np.asarray(tf_pred))
-        r2, t2, b2 = cascade.second_round(check, e, replaced, tried)
-        t = time.perf_counter()
-        if r2.size:
-            again = cascade.run_chunks(stages.warm, x0[r2], size, workers, t2, b2)
-            for c in np.unique(t2):
-                mine = t2 == c
-                cascade.keep_cheaper(e, r2[mine], {k: v[mine] for k, v in again.items()})
-        rec["second_s"], rec["second_pairs"] = time.perf_counter() - t, int(r2.size)
-        return e
+        rec.update(t=time.perf_counter(), check=check, tf_pred=np.asarray(tf_pred), second_round_s=0.0,
+                   second_pairs=0)
+        return shipped(stages, x0, execution, check, tf_pred, far_ratio, record=record)
 
-    cascade.fast_path = fast_path  # the cascade looks it up at call time
+    # The shipped fast path with a recorder (the cascade looks it up at call time).
+    cascade.fast_path = fast_path
     for study in args.studies:
         x0 = np.load(study)["x0"]
         n = x0.shape[0]
@@ -116,8 +101,8 @@ def main(argv=None):
                 cut.append({"trials": budget, "pairs": name, "rows_worse": worse.tolist(),
                             "trials_saved": round(float(saved), 3)})
         print(json.dumps({"study": study, "seconds": {"all": round(total, 1), "first": round(rec["first_s"], 1),
-                                                      "first_round": round(rec["round_s"], 1),
-                                                      "second_round": round(rec["second_s"], 1)},
+                                                      "first_round": round(rec["first_round_s"], 1),
+                                                      "second_round": round(rec["second_round_s"], 1)},
                           "pairs": int(rows.size), "second_round_pairs": rec["second_pairs"],
                           "groups": groups, "cut": cut}), flush=True)
     return 0

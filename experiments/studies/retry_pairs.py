@@ -4,15 +4,16 @@ solved again with more trials (docs/history.md, section 19).
     python experiments/studies/retry_pairs.py ce_2907.npz --retry 64     # and ce_2908.npz
 
 On the states of a study written by `cheapest_extremal.py` (with `--ways shipped,full`), in one
-process: `landing_jax.solve` with the cascade's fast path replaced by a copy that runs the first
-solve and the check's first round (`extra_solves`), then solves every pair that failed once
-more with `--retry` trials, and keeps the cheapest verified extremal (the shipped second round,
+process: `landing_jax.solve` with the cascade's fast path wrapped: the shipped first solve and
+the check's first round (`extra_solves`; its second round off), then every pair that failed
+solved once more with `--retry` trials, and keeps the cheapest verified extremal (the shipped second round,
 `_cascade.second_round`, does not run here). Prints one JSON object: the seconds of each part,
 the pairs and failed pairs, the retries solved, and the rows costlier than the study's cheapest
 by more than 1e-4 before and after the retries.
 """
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -36,30 +37,26 @@ def main(argv=None):
                         help="ExtremalCheck fields as JSON (default: the first round's rules before section 19)")
     args = parser.parse_args(argv)
     rec = {}
+    shipped = cascade.fast_path
+
+    def record(part, e, **values):
+        now = time.perf_counter()
+        rec[f"{part}_s"], rec["t"] = now - rec["t"], now
+        if part == "first_round":
+            rec.update(rows=values["rows"], turn=values["turn"], other=values["other"],
+                       before={k: v[: rec["n"]].copy() for k, v in e.items()})
 
     def fast_path(stages, x0, execution, check, tf_pred, far_ratio=None):
-        size, workers = stages.rows, execution.workers
-        t = time.perf_counter()
-        e = cascade.run_chunks(stages.warm, x0, size, workers, np.zeros(x0.shape[0], np.int32),
-                               np.full(x0.shape[0], stages.full_budget, np.int32))
-        rec["first_s"] = time.perf_counter() - t
-        extra = cascade.extra_solves(check, e, tf_pred, far_ratio)
-        rows = np.concatenate([r for r, _ in extra])
-        turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
-        t = time.perf_counter()
-        budget = np.full(rows.size, check.trials, np.int32)
-        other = cascade.run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
-        rec["round_s"] = time.perf_counter() - t
+        # The shipped first solve and first round (its second round off), then every failed
+        # pair once more with --retry trials.
+        rec["t"] = time.perf_counter()
+        e = shipped(stages, x0, execution, dataclasses.replace(check, retry=None), tf_pred, far_ratio, record=record)
+        rows, turn, other = rec["rows"], rec["turn"], rec["other"]
         failed = np.flatnonzero((other["status"] != Status.SUCCESS) & ~np.isin(other["status"], cascade.BAD_INPUT))
         t = time.perf_counter()
-        again = cascade.run_chunks(stages.warm, x0[rows[failed]], size, workers, turn[failed],
+        again = cascade.run_chunks(stages.warm, x0[rows[failed]], stages.rows, execution.workers, turn[failed],
                                    np.full(failed.size, args.retry, np.int32))
         rec["retry_s"] = time.perf_counter() - t
-        start = 0
-        for r, _ in extra:
-            cascade.keep_cheaper(e, r, {k: v[start : start + r.size] for k, v in other.items()})
-            start += r.size
-        rec["before"] = {k: v[: rec["n"]].copy() for k, v in e.items()}
         for c in np.unique(turn[failed]):
             mine = turn[failed] == c
             cascade.keep_cheaper(e, rows[failed][mine], {k: v[mine] for k, v in again.items()})
@@ -81,7 +78,7 @@ def main(argv=None):
     costlier = lambda cost, ok_: np.flatnonzero(ok_ & ((cost - best) / best > 1e-4)).tolist()
     b = rec.pop("before")
     print(json.dumps({"seconds": round(total, 1), "first_s": round(rec["first_s"], 1),
-                      "round_s": round(rec["round_s"], 1), "retry_s": round(rec["retry_s"], 1),
+                      "round_s": round(rec["first_round_s"], 1), "retry_s": round(rec["retry_s"], 1),
                       "pairs": rec["pairs"], "failed": rec["failed"],
                       "retry_solved": rec["retry_solved"],
                       "costlier_before_retry": costlier(b["cost"], b["status"] == Status.SUCCESS),

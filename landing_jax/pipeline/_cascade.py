@@ -157,14 +157,26 @@ def second_round(check, e: dict, replaced: np.ndarray, tried: dict) -> tuple[np.
     return np.asarray(rows, np.int64), np.asarray(turns, np.int32), np.asarray(budgets, np.int32)
 
 
+def _ignore(part: str, **values) -> None:
+    pass
+
+
 def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
-              far_ratio: np.ndarray | None = None) -> dict:
+              far_ratio: np.ndarray | None = None, record=_ignore) -> dict:
     """The fast path's extremals of x0 (B, 12): `stages.warm(chunk, turn, budget)` on every row,
     then the extra solves of the cheapest-extremal check in two rounds (`extra_solves`,
-    `second_round`), each row keeping the cheapest verified extremal found."""
+    `second_round`), each row keeping the cheapest verified extremal found.
+
+    `record(part, **values)` is called after each part, for studies of where the time goes
+    and what each solve buys (`experiments/studies/check_profile.py`): `"first"` with the
+    first solve's extremals `e`; `"first_round"` with the (row, class) pairs `rows`, `turn`,
+    `budget`, their extremals `other`, and `e` after the cheaper ones were kept; and
+    `"second_round"` with the same of the second round (`again` for `other`). `e` is the
+    cascade's own dict, updated in place by the next part: copy what must be kept."""
     size, workers = stages.rows, execution.workers
     every = np.zeros(x0.shape[0], np.int32)
     e = run_chunks(stages.warm, x0, size, workers, every, np.full(x0.shape[0], stages.full_budget, np.int32))
+    record("first", e=e)
     if check is None:
         return e
     extra = extra_solves(check, e, tf_pred, far_ratio)
@@ -174,18 +186,21 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     # a class with few rows would otherwise cost a whole program call of its own.
     rows = np.concatenate([r for r, _ in extra])
     turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
-    other = run_chunks(stages.warm, x0[rows], size, workers, turn, np.full(rows.size, check.trials, np.int32))
+    budget = np.full(rows.size, check.trials, np.int32)
+    other = run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
     tried = dict(zip(zip(rows.tolist(), turn.tolist()), (other["status"] == Status.SUCCESS).tolist()))
     start, replaced = 0, []
     for r, _ in extra:  # one class at a time: a row may be solved again from several
         replaced.append(keep_cheaper(e, r, {k: v[start : start + r.size] for k, v in other.items()}))
         start += r.size
+    record("first_round", rows=rows, turn=turn, budget=budget, other=other, e=e)
     rows, turn, budget = second_round(check, e, np.unique(np.concatenate(replaced)), tried)
     if rows.size:
         again = run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
         for c in np.unique(turn):  # a row appears at most once per class
             mine = turn == c
             keep_cheaper(e, rows[mine], {k: v[mine] for k, v in again.items()})
+        record("second_round", rows=rows, turn=turn, budget=budget, other=again, e=e)
     return e
 
 
