@@ -383,3 +383,23 @@ def test_a_configuration_sent_to_a_worker_keeps_its_programs_identity():
     # Functions are told apart by their code, not only their name.
     assert _describe_static([lambda x: x + 1]) != _describe_static([lambda x: x + 2])
     assert _describe_static([cloudpickle.loads(cloudpickle.dumps(_twice))]) == _describe_static([_twice])
+
+
+def test_near_the_memory_map_limit_the_least_recently_run_programs_are_released(tmp_path, monkeypatch):
+    # XLA's CPU code takes about three memory maps per kernel, and a process past the kernel's
+    # limit (vm.max_map_count) crashes in jaxlib: old programs are dropped first, and a dropped
+    # one is loaded again from the disk cache when next called.
+    from landing_jax.pipeline import _programs
+
+    monkeypatch.setattr(_programs, "_PROGRAMS", {})
+    progs = [program(f"released{k}", _fn, (Scale(3.0, k + 1), np.zeros(5)), cache=tmp_path) for k in range(3)]
+    for k, prog in enumerate(progs):  # compiled, stored and run in this order
+        prog(Scale(3.0, k + 1), np.arange(5.0))
+    monkeypatch.setattr(_programs, "_map_limit", lambda: 1)  # every process is past half of it
+    assert _programs.release_unused(keep=progs[2]) == 2
+    assert progs[0]._compiled is None and progs[1]._compiled is None and progs[2]._compiled is not None
+    (out,) = progs[0](Scale(2.0, 1), np.arange(5.0))
+    np.testing.assert_array_equal(out, 2.0 * np.arange(5.0))
+    assert progs[0].source == "cache"
+    # Loading it released the others but itself (it is the most recently run now).
+    assert progs[0]._compiled is not None and progs[2]._compiled is None

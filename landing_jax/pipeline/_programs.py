@@ -291,6 +291,7 @@ class Program:
         self._compiled = None
         self.source = None  # "compiled" or "cache" once compiled
         self.seconds = 0.0  # spent compiling or loading it
+        self._used = 0.0  # when it last ran (`release_unused` drops the least recently used)
 
     @functools.cached_property
     def key(self) -> str:
@@ -323,17 +324,23 @@ class Program:
         """Load the executable from the disk cache, if it holds a valid entry; return whether
         the program is ready. Safe from any thread: deserializing waits until no program runs
         (`_GUARD`: one running meanwhile crashes jaxlib 0.10); it takes a fraction of a second."""
+        loaded = False
         with self._lock:
             if self._compiled is None:
                 path = self._path()
                 t0 = time.perf_counter()
                 compiled = self._load(path) if path is not None and path.exists() else None
+                loaded = compiled is not None
                 if compiled is not None:
                     self._compiled, self.source = compiled, "cache"
                     self.seconds = time.perf_counter() - t0
+                    self._used = time.monotonic()
                     with contextlib.suppress(OSError):  # used now: the last one `prune` deletes
                         os.utime(path)
-            return self._compiled is not None
+            ready = self._compiled is not None
+        if loaded:
+            release_unused(keep=self)
+        return ready
 
     def compile(self) -> "Program":
         """Make the executable: from the disk cache where a valid entry exists, else by
@@ -351,7 +358,9 @@ class Program:
                         _UNSTORED.append((path, compiled))
                 self._compiled, self.source = compiled, "compiled"
                 self.seconds = time.perf_counter() - t0
+                self._used = time.monotonic()
         store_compiled()
+        release_unused(keep=self)
         return self
 
     def _load(self, path: Path):
@@ -372,11 +381,20 @@ class Program:
                        f"{error}); compiling it again")
             return None
 
+    def _ready(self):
+        """The executable, made if need be (it may have been released since: `release_unused`)."""
+        while True:
+            self.compile()
+            compiled = self._compiled
+            if compiled is not None:
+                self._used = time.monotonic()
+                return compiled
+
     def __call__(self, *args):
-        self.compile()
+        compiled = self._ready()
         inputs = self._inputs(args)
         try:
-            out = self._run(inputs)
+            out = self._run(compiled, inputs)
         except jax.errors.JaxRuntimeError as error:
             # An entry that loads but lacks a function (one serialized from an executable that
             # was itself deserialized) fails only when run: compile it again, once.
@@ -387,15 +405,14 @@ class Program:
             with self._lock:
                 self._compiled = None
                 self._path().unlink(missing_ok=True)
-            self.compile()
-            out = self._run(inputs)
+            out = self._run(self._ready(), inputs)
         return self._result(tuple(out))
 
-    def _run(self, inputs):
+    def _run(self, compiled, inputs):
         # Finished inside the guard: JAX dispatches asynchronously, and a load must not start
         # while this executable still runs.
         with _GUARD.running():
-            return jax.block_until_ready(self._compiled(*inputs))
+            return jax.block_until_ready(compiled(*inputs))
 
 
 @contextlib.contextmanager
@@ -416,6 +433,61 @@ def _without_jax_cache():
     with (config.enable_compilation_cache(False), config.persistent_cache_min_compile_time_secs(math.inf),
           config.compilation_cache_include_metadata_in_key(True)):
         yield
+
+
+def _map_count() -> int | None:
+    try:
+        with open("/proc/self/maps", "rb") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return None
+
+
+@functools.cache
+def _map_limit() -> int | None:
+    try:
+        return int(Path("/proc/sys/vm/max_map_count").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+#: The share of the kernel's limit on a process's memory maps (Linux `vm.max_map_count`, 65530
+#: by default) above which `release_unused` drops executables.
+MAP_SHARE = 0.5
+
+
+def release_unused(keep: "Program | None" = None) -> int:
+    """Drop the executables of the least recently run programs (never `keep`, nor one that is
+    being compiled or loaded) while this process's memory maps exceed `MAP_SHARE` of the
+    kernel's limit; return how many were dropped. A dropped program is loaded again from the
+    disk cache (a fraction of a second) or compiled when next called.
+
+    Why: XLA's CPU code maps about five pages, in three maps, for every compiled kernel, and a
+    set of the fast path's programs holds some 3000 kernels: 16,500 maps compiled, 9,300 loaded.
+    A process past the limit (65,530) cannot map memory, and jaxlib then crashes wherever it
+    next does (a compile, a load, a serialization): four such configurations in one notebook,
+    or the suite's long-lived workers (37,000 maps mid-suite; six segfaults, docs/history.md
+    20.6). With the limit lowered to 6,000, loading one set crashed in the same way."""
+    limit = _map_limit()
+    count = _map_count() if limit else None
+    if count is None or count <= MAP_SHARE * limit:
+        return 0
+    with _REGISTRY_LOCK:
+        order = sorted((p for p in _PROGRAMS.values() if p is not keep and p._compiled is not None),
+                       key=lambda p: p._used)
+    dropped = 0
+    for prog in order:
+        if not prog._lock.acquire(blocking=False):  # being compiled or loaded: in use
+            continue
+        try:
+            prog._compiled = None  # a call running it holds its own reference until it ends
+        finally:
+            prog._lock.release()
+        dropped += 1
+        count = _map_count()
+        if count is None or count <= 0.8 * MAP_SHARE * limit:
+            break
+    return dropped
 
 
 #: Programs compiled and not yet written to the disk cache: (path, executable).
