@@ -463,7 +463,8 @@ def release_unused(keep: "Program | None" = None) -> int:
     disk cache (a fraction of a second) or compiled when next called.
 
     Why: XLA's CPU code maps about five pages, in three maps, for every compiled kernel, and a
-    set of the fast path's programs holds some 3000 kernels: 16,500 maps compiled, 9,300 loaded.
+    set of the fast path's programs holds some 3000 kernels: 17,000 maps compiled, 9,700 loaded
+    (experiments/studies/memory_maps.py).
     A process past the limit (65,530) cannot map memory, and jaxlib then crashes wherever it
     next does (a compile, a load, a serialization): four such configurations in one notebook,
     or the suite's long-lived workers (37,000 maps mid-suite; six segfaults, docs/history.md
