@@ -190,10 +190,10 @@ def _register_handlers() -> None:
 class _XlaGuard:
     """What jaxlib (0.10) cannot do at once in one process, kept apart (a condition variable).
 
-    Deserializing an executable while another runs crashes it, and serializing one beside
-    other work did too (three segfaults in the suite, each while a second set of programs
-    compiled beside the first: a serialization beside a load, then inside the library's own
-    serialization with neither a load nor a run beside it, docs/history.md 20.6). So:
+    Deserializing an executable while another runs crashes it. Keeping a serialization apart
+    from compiles too was built for the suite's segfaults, whose cause turned out to be the
+    memory-map limit (`release_unused`, docs/history.md 20.6), not threads; it is kept as a
+    cheap precaution, not as a measured need. So:
     - runs go on at once, and beside compiles (a background compile beside a call's runs is
       the design);
     - a load holds the guard alone among runs, loads and stores, but goes on beside a compile
