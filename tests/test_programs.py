@@ -395,7 +395,12 @@ def test_near_the_memory_map_limit_the_least_recently_run_programs_are_released(
     progs = [program(f"released{k}", _fn, (Scale(3.0, k + 1), np.zeros(5)), cache=tmp_path) for k in range(3)]
     for k, prog in enumerate(progs):  # compiled, stored and run in this order
         prog(Scale(3.0, k + 1), np.arange(5.0))
-    monkeypatch.setattr(_programs, "_map_limit", lambda: 1)  # every process is past half of it
+    # The process's maps modelled, not read: where /proc/self/maps cannot be read (some CI
+    # sandboxes) nothing is released, and the real count depends on what else the process holds.
+    # Each program holds 30 of a limit of 100: three are past half of it, one is below 0.4 of it.
+    monkeypatch.setattr(_programs, "_map_limit", lambda: 100)
+    monkeypatch.setattr(_programs, "_map_count",
+                        lambda: 30 * sum(p._compiled is not None for p in _programs._PROGRAMS.values()))
     assert _programs.release_unused(keep=progs[2]) == 2
     assert progs[0]._compiled is None and progs[1]._compiled is None and progs[2]._compiled is not None
     (out,) = progs[0](Scale(2.0, 1), np.arange(5.0))
@@ -403,3 +408,14 @@ def test_near_the_memory_map_limit_the_least_recently_run_programs_are_released(
     assert progs[0].source == "cache"
     # Loading it released the others but itself (it is the most recently run now).
     assert progs[0]._compiled is not None and progs[2]._compiled is None
+
+
+def test_where_the_memory_maps_cannot_be_counted_nothing_is_released(tmp_path, monkeypatch):
+    from landing_jax.pipeline import _programs
+
+    monkeypatch.setattr(_programs, "_PROGRAMS", {})
+    prog = program("unreleased", _fn, (Scale(3.0, 1), np.zeros(5)), cache=tmp_path)
+    prog(Scale(3.0, 1), np.arange(5.0))
+    monkeypatch.setattr(_programs, "_map_limit", lambda: 100)
+    monkeypatch.setattr(_programs, "_map_count", lambda: None)
+    assert _programs.release_unused() == 0 and prog._compiled is not None
