@@ -3,6 +3,7 @@
 import atexit
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -64,6 +65,16 @@ _FIRST_GROUPS = {"pipeline": 0, "test_gradients.py": 1, "test_solver.py": 2, "sh
 
 
 @pytest.hookimpl(tryfirst=True)
+def pytest_configure(config):
+    # One line in the log on what `release_unused` can see here (the memory maps it counts
+    # against the kernel's limit): a CI failure once showed it could count nothing.
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        from landing_jax.pipeline import _programs
+
+        print(f"landing_jax suite: memory maps {_programs._map_count()} of a limit of {_programs._map_limit()}",
+              file=sys.stderr)
+
+
 def pytest_collection_modifyitems(config, items):
     """Group the tests for pytest-xdist and order them: the longest groups first, and in the
     pipeline group the notebooks last (when the cache holds the pipeline's programs)."""

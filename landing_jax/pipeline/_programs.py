@@ -436,11 +436,16 @@ def _without_jax_cache():
 
 
 def _map_count() -> int | None:
-    try:
-        with open("/proc/self/maps", "rb") as fh:
-            return sum(1 for _ in fh)
-    except OSError:
-        return None
+    # /proc/self can be missing where /proc/<pid> is not (some sandboxes).
+    for path in ("/proc/self/maps", f"/proc/{os.getpid()}/maps"):
+        try:
+            with open(path, "rb") as fh:
+                count = sum(1 for _ in fh)
+        except OSError:
+            continue
+        if count:
+            return count
+    return None
 
 
 @functools.cache
