@@ -419,3 +419,15 @@ def test_where_the_memory_maps_cannot_be_counted_nothing_is_released(tmp_path, m
     monkeypatch.setattr(_programs, "_map_limit", lambda: 100)
     monkeypatch.setattr(_programs, "_map_count", lambda: None)
     assert _programs.release_unused() == 0 and prog._compiled is not None
+
+
+def test_where_proc_cannot_be_read_the_memory_maps_are_estimated_from_the_live_programs(tmp_path, monkeypatch):
+    from landing_jax.pipeline import _programs
+
+    monkeypatch.setattr(_programs, "_PROGRAMS", {})
+    monkeypatch.setattr(_programs, "_MAPS_PATHS", (str(tmp_path / "no-such-maps"),))
+    assert _programs._map_count() is None  # no live program: nothing to estimate from
+    prog = program("estimated", _fn, (Scale(3.0, 1), np.zeros(5)), cache=tmp_path)
+    prog(Scale(3.0, 1), np.arange(5.0))
+    assert prog._computations > 0
+    assert _programs._map_count() == _programs._MAPS_BASE + _programs._MAPS_PER_COMPUTATION * prog._computations

@@ -28,12 +28,14 @@ deletes the least recently used entries beyond it (`prune`).
 import atexit
 import contextlib
 import functools
+import gc
 import hashlib
 import math
 import os
 import pickle
 import queue
 import re
+import sys
 import threading
 import time
 import types
@@ -292,6 +294,7 @@ class Program:
         self.source = None  # "compiled" or "cache" once compiled
         self.seconds = 0.0  # spent compiling or loading it
         self._used = 0.0  # when it last ran (`release_unused` drops the least recently used)
+        self._computations = 0  # the executable's HLO computations (`_map_count`'s estimate)
 
     @functools.cached_property
     def key(self) -> str:
@@ -333,6 +336,7 @@ class Program:
                 loaded = compiled is not None
                 if compiled is not None:
                     self._compiled, self.source = compiled, "cache"
+                    self._computations = _computations(compiled)
                     self.seconds = time.perf_counter() - t0
                     self._used = time.monotonic()
                     with contextlib.suppress(OSError):  # used now: the last one `prune` deletes
@@ -357,6 +361,7 @@ class Program:
                     with _UNSTORED_LOCK:
                         _UNSTORED.append((path, compiled))
                 self._compiled, self.source = compiled, "compiled"
+                self._computations = _computations(compiled)
                 self.seconds = time.perf_counter() - t0
                 self._used = time.monotonic()
         store_compiled()
@@ -435,25 +440,48 @@ def _without_jax_cache():
         yield
 
 
+def _computations(compiled) -> int:
+    try:
+        return sum(len(m.computations()) for m in compiled.runtime_executable().hlo_modules())
+    except Exception:  # noqa: BLE001 - an estimate only: a backend without it counts nothing
+        return 0
+
+
+#: Memory maps per HLO computation of a live executable, and those of a process before any,
+#: for `_map_count`'s estimate where /proc cannot be read: dropping each of the fast path's
+#: six programs in turn freed 16,164 maps for 10,465 computations (1.4 to 2.8 per program, the
+#: largest 1.4-1.5: experiments/studies/maps_per_computation.py); 2, to err towards releasing early, and not so far
+#: that one program set alone (about 23,000 estimated) would be released.
+_MAPS_PER_COMPUTATION = 2
+_MAPS_BASE = 2000
+_MAPS_PATHS = ("/proc/self/maps", "/proc/{pid}/maps")
+
+
 def _map_count() -> int | None:
-    # /proc/self can be missing where /proc/<pid> is not (some sandboxes).
-    for path in ("/proc/self/maps", f"/proc/{os.getpid()}/maps"):
+    """This process's memory maps: counted in /proc (/proc/self can be missing where
+    /proc/<pid> is not), else estimated from the live programs' HLO computations (the
+    suite's CI once read nothing there); None where neither can be had."""
+    for path in _MAPS_PATHS:
         try:
-            with open(path, "rb") as fh:
+            with open(path.format(pid=os.getpid()), "rb") as fh:
                 count = sum(1 for _ in fh)
         except OSError:
             continue
         if count:
             return count
-    return None
+    with _REGISTRY_LOCK:
+        computations = sum(p._computations for p in _PROGRAMS.values() if p._compiled is not None)
+    return _MAPS_BASE + _MAPS_PER_COMPUTATION * computations if computations else None
 
 
 @functools.cache
 def _map_limit() -> int | None:
+    """The kernel's limit on a process's memory maps: Linux's default (65,530) where it cannot
+    be read there; None elsewhere (no such limit)."""
     try:
         return int(Path("/proc/sys/vm/max_map_count").read_text())
     except (OSError, ValueError):
-        return None
+        return 65530 if sys.platform.startswith("linux") else None
 
 
 #: The share of the kernel's limit on a process's memory maps (Linux `vm.max_map_count`, 65530
@@ -487,6 +515,7 @@ def release_unused(keep: "Program | None" = None) -> int:
             continue
         try:
             prog._compiled = None  # a call running it holds its own reference until it ends
+            gc.collect()  # its maps go only when the executable is freed
         finally:
             prog._lock.release()
         dropped += 1
