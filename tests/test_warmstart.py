@@ -319,23 +319,6 @@ def test_a_warm_march_stops_at_its_trial_budget_over_all_starts(library):
     np.testing.assert_array_equal(np.asarray(capped.steps), [1, np.asarray(free.steps)[1]])
 
 
-def test_a_warm_march_gives_up_a_start_at_each_rows_own_min_step(library):
-    # Both rows march from a NaN start first (every trial fails, halving the step from 1/2),
-    # then from a real neighbour. Row 0 gives it up below a step of 1/2, after one trial;
-    # row 1 at the control's own rule (4 trials at most), after four.
-    bvp, x0, tau, x_start, y, tf, solver = _two_warm_starts(library)
-    control = WarmMarch(first_step=0.5, max_trials=4)
-    taus = jnp.tile(tau, (2, 1))
-    alone = landing_jax.continuation.warm_march(solver, bvp, x_start[:, None], taus, y[:, None],
-                                                tf[:, None], x0, control)
-    bad = jnp.stack([jnp.full_like(y, jnp.nan), y], axis=1)
-    again = landing_jax.continuation.warm_march(solver, bvp, jnp.stack([x_start, x_start], 1), taus,
-                                                bad, jnp.stack([tf, tf], 1), x0, control,
-                                                min_step=jnp.array([0.5, control.min_step]))
-    assert np.asarray(again.reached).all()
-    np.testing.assert_array_equal(np.asarray(again.steps) - np.asarray(alone.steps), [1, 4])
-
-
 def test_a_saved_library_loads_back_equal(library, tmp_path):
     path = save_library(tmp_path / "lib.npz", library)
     again = load_library(path)
@@ -435,8 +418,7 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
     rows, n = execution.rows, PROBLEM.n_nodes
     x0 = np.concatenate([states, np.full((rows - len(states), 12), np.nan)])
     front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
-                                     np.full(rows, stages.full_budget, np.int32),
-                                     np.full(rows, pipeline.warm.march.min_step))
+                                     np.full(rows, stages.full_budget, np.int32))
     assert front.tau.shape[1] == n
     # Row 0 as if its error estimate were above tol: the finer solve re-solves it.
     front = dataclasses.replace(front, status=front.status.at[0].set(Status.TOLERANCE_NOT_MET))
@@ -466,8 +448,7 @@ def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds
     x0 = np.full((rows, 12), np.nan)
     x0[5:7] = states[:2]
     front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
-                                     np.full(rows, stages.full_budget, np.int32),
-                                     np.full(rows, pipeline.warm.march.min_step))
+                                     np.full(rows, stages.full_budget, np.int32))
     assert np.all(np.asarray(front.status)[5:7] == Status.SUCCESS)
 
     def marked(which):

@@ -44,7 +44,6 @@ from ._marching import MarchProblem, MarchResult, initial_carry
 
 class WarmState(eqx.Module):
     budget: Int[Array, " B"]  # trials over all starts
-    min_step: Float[Array, " B"]  # a start is given up when its step falls below this
     starts_x: Float[Array, "B R n"]
     starts_y: Float[Array, "B R N m"]
     starts_tf: Float[Array, "B R"]
@@ -89,8 +88,7 @@ class WarmMarch(AbstractBatchedIteration):
         every start's."""
         return n_starts * self.max_trials
 
-    def init(self, problem: MarchProblem, x_start, tau, y, tf, x_target, active, trial_budget,
-             min_step=None) -> WarmState:
+    def init(self, problem: MarchProblem, x_start, tau, y, tf, x_target, active, trial_budget) -> WarmState:
         """The state before the first trip: each active row polishes its first start at s = 0
         (`warm_march` documents the arguments)."""
         batch, n_starts = x_start.shape[:2]
@@ -98,14 +96,12 @@ class WarmMarch(AbstractBatchedIteration):
         starts_tf = tf.astype(dtype)
         active = jnp.ones(batch, bool) if active is None else active
         budget = jnp.full(batch, self.full_budget(n_starts), jnp.int32) if trial_budget is None else trial_budget
-        min_step = jnp.full(batch, self.min_step, dtype) if min_step is None else jnp.asarray(min_step, dtype)
         # The first start as the carry (its placeholder factorisation is never used: `has_lu` is
         # False until the polishing solve).
         start = initial_carry(problem.solver, problem.bvp, tau, y[:, 0], starts_tf[:, :1])
         zeros = jnp.zeros(batch, jnp.int32)
         return WarmState(
             budget=budget,
-            min_step=min_step,
             starts_x=x_start,
             starts_y=y,
             starts_tf=starts_tf,
@@ -165,7 +161,7 @@ class WarmMarch(AbstractBatchedIteration):
         step = jnp.where(run_step & ~ok, c.step * self.shrink, step)
         trials = c.attempt_trials + run_step
         reached = c.reached | (step_ok & (s_try >= 1.0))
-        gave_up = run_step & ~ok & ((step < c.min_step) | (trials >= self.max_trials))
+        gave_up = run_step & ~ok & ((step < self.min_step) | (trials >= self.max_trials))
         gave_up = gave_up | (step_ok & ~reached & (trials >= self.max_trials))
         out_of_budget = run_step & ~reached & (c.trials + run_step >= c.budget)
         # A row that gave up starts again from its next start, if it has one and trials left.
@@ -178,7 +174,6 @@ class WarmMarch(AbstractBatchedIteration):
         new_sol = _where(ok, sol, prev)
         return WarmState(
             budget=c.budget,
-            min_step=c.min_step,
             starts_x=c.starts_x,
             starts_y=c.starts_y,
             starts_tf=c.starts_tf,
@@ -214,7 +209,6 @@ def warm_march(
     control: WarmMarch = WarmMarch(),
     active: Bool[Array, " B"] | None = None,
     trial_budget: Int[Array, " B"] | None = None,
-    min_step: Float[Array, " B"] | None = None,
 ) -> MarchResult:
     """March the free-time problem from the extremals (tau, y, tf) at x_start to x_target.
 
@@ -232,8 +226,6 @@ def warm_march(
     - `trial_budget`: (B,) trials per row over all its starts, after which it gives up (default
       no limit but `control.max_trials` per start). An array, so that one compiled march
       serves different budgets.
-    - `min_step`: (B,) the step below which a row gives up its start (default
-      `control.min_step`); an array for the same reason.
 
     **Returns:**
     A `MarchResult` whose solution is at x_target where `reached`; `steps` counts trials
@@ -242,7 +234,7 @@ def warm_march(
     if not bvp.free_time:
         raise ValueError("warm_march continues free-time extremals; pass a free-time BVP")
     problem = MarchProblem(solver, bvp)
-    state = control.init(problem, x_start, tau, y, tf, x_target, active, trial_budget, min_step)
+    state = control.init(problem, x_start, tau, y, tf, x_target, active, trial_budget)
     sizes = control.compaction.sizes(x_start.shape[0])
     c = iterate(control, problem, state, sizes)
     return MarchResult(c.sol, c.reached, c.failed_step, c.failed_status, c.trials, c.iterations,

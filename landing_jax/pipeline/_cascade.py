@@ -157,14 +157,6 @@ def second_round(check, e: dict, replaced: np.ndarray, tried: dict) -> tuple[np.
     return np.asarray(rows, np.int64), np.asarray(turns, np.int32), np.asarray(budgets, np.int32)
 
 
-def _min_steps(stages, check, budget: np.ndarray) -> list[np.ndarray]:
-    """The march's give-up step of each extra solve, as `stages.warm`'s last argument (none:
-    the march's own): `check.min_step` for those with `check.trials`, not for the retries."""
-    if check.min_step is None:
-        return []
-    return [np.where(budget == check.trials, check.min_step, stages.pipeline.warm.march.min_step)]
-
-
 def _ignore(part: str, **values) -> None:
     pass
 
@@ -195,7 +187,7 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     rows = np.concatenate([r for r, _ in extra])
     turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
     budget = np.full(rows.size, check.trials, np.int32)
-    other = run_chunks(stages.warm, x0[rows], size, workers, turn, budget, *_min_steps(stages, check, budget))
+    other = run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
     tried = dict(zip(zip(rows.tolist(), turn.tolist()), (other["status"] == Status.SUCCESS).tolist()))
     start, replaced = 0, []
     for r, _ in extra:  # one class at a time: a row may be solved again from several
@@ -204,7 +196,7 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     record("first_round", rows=rows, turn=turn, budget=budget, other=other, e=e)
     rows, turn, budget = second_round(check, e, np.unique(np.concatenate(replaced)), tried)
     if rows.size:
-        again = run_chunks(stages.warm, x0[rows], size, workers, turn, budget, *_min_steps(stages, check, budget))
+        again = run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
         for c in np.unique(turn):  # a row appears at most once per class
             mine = turn == c
             keep_cheaper(e, rows[mine], {k: v[mine] for k, v in again.items()})

@@ -159,8 +159,6 @@ class ExtremalCheck(eqx.Module):
       second round). Row
       700 of seed 2907 turns +4.75 rad after the first round, and its solve from the landings
       turning far right needs more than 16 trials to find the mirror, 0.017% cheaper.
-    - `min_step`: the march step below which an extra solve (with `trials` trials) gives up
-      a start and goes on to the next (None: `WarmStart.march.min_step`, as the first solve).
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
       landings (all from S0) are far, are solved by the full pipeline too: its homotopies from
       the origin find branches there that the warm starts miss (5.9% cheaper on one state).
@@ -174,7 +172,6 @@ class ExtremalCheck(eqx.Module):
     opposite: bool = eqx.field(static=True, default=True)
     trials: int = eqx.field(static=True, default=16)
     retry: int | None = eqx.field(static=True, default=64)
-    min_step: float | None = eqx.field(static=True, default=None)
     outside: bool = eqx.field(static=True, default=True)
 
 

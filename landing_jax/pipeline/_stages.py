@@ -157,8 +157,7 @@ class LandingPipeline(eqx.Module):
                             max_mesh_refinements=self.warm.mesh_refinements, adapt_initial_mesh=self.warm.adapt_mesh)
 
     # ---- the fast path ----------------------------------------------------------------------
-    def front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"], trial_budget: Int[Array, " B"],
-              min_step: Float[Array, " B"] | None = None) -> Candidates:
+    def front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"], trial_budget: Int[Array, " B"]) -> Candidates:
         """The warm marches and the strict free-time solve on `n_nodes` nodes.
 
         **Arguments:**
@@ -166,8 +165,6 @@ class LandingPipeline(eqx.Module):
         - `turn`: (B,) the yaw-turn class of the library landings each row starts from
           (`LandingLibrary.nearest`; 0: the nearest of any).
         - `trial_budget`: (B,) warm-march trials of each candidate over all its starts.
-        - `min_step`: (B,) the march step below which a candidate gives up its start (default
-          `WarmStart.march.min_step`).
 
         **Returns:**
         The `Candidates` (`WarmStart.neighbours` per state), with a strict status each.
@@ -194,8 +191,7 @@ class LandingPipeline(eqx.Module):
         cand_valid = jnp.tile(valid, k)
         control = eqx.tree_at(lambda m: m.compaction, this.warm.march, self.compaction)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf, cand_x0, control,
-                           active=cand_valid, trial_budget=jnp.tile(trial_budget, k),
-                           min_step=None if min_step is None else jnp.tile(min_step, k))
+                           active=cand_valid, trial_budget=jnp.tile(trial_budget, k))
         guess = march.solution
         # Onto the final mesh: the march's coarse mesh is for warm starts only.
         fine_tau = jnp.linspace(0.0, 1.0, self.problem.n_nodes, dtype=dtype)
