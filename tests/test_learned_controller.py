@@ -126,6 +126,20 @@ def test_a_saved_controller_loads_equal(networks, tmp_path):
         np.testing.assert_array_equal(jax.vmap(loaded)(x), jax.vmap(net)(x))
 
 
+def test_a_saved_controller_loads_without_running_its_constructor(networks, tmp_path, monkeypatch):
+    # As the t_f network (tests/test_tf_predictor.py): the shipped controller's load ran 24
+    # eager JAX operations, each compiled on its first use in a process.
+    from jax._src import dispatch
+
+    from landing_jax.control import with_terminal_regulator
+
+    path = save_controller(tmp_path / "c.eqx", with_terminal_regulator(networks["costate"], (0.1, 0.3)))
+    calls, apply = [], dispatch.apply_primitive
+    monkeypatch.setattr(dispatch, "apply_primitive", lambda prim, *a, **k: calls.append(prim) or apply(prim, *a, **k))
+    load_controller(path)
+    assert len(calls) <= 1, calls  # equinox's own type probe, jnp.array(0)
+
+
 def test_a_corrupt_controller_file_is_an_error_naming_it(networks, tmp_path):
     path = save_controller(tmp_path / "c.eqx", networks["control"])
     path.write_bytes(path.read_bytes()[:-10])

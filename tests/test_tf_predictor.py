@@ -225,6 +225,21 @@ def test_save_load_round_trip(predictors, x0, tmp_path, name):
     assert os.listdir(tmp_path) == [path.name]  # no temporary file left behind
 
 
+def test_a_saved_network_loads_without_running_its_constructor(predictors, tmp_path, monkeypatch):
+    # Its skeleton is only traced and its leaves read as NumPy: building it (initialising the
+    # weights the file replaces) and reading leaf by leaf ran 18 eager JAX operations, each
+    # compiled on its first use in a process, 2-6 s of a fresh process's first landing.
+    from jax._src import dispatch
+
+    path = tmp_path / "mlp.eqx"
+    save_predictor(path, predictors["mlp"])
+    calls, apply = [], dispatch.apply_primitive
+    monkeypatch.setattr(dispatch, "apply_primitive", lambda prim, *a, **k: calls.append(prim) or apply(prim, *a, **k))
+    loaded = load_predictor(path)
+    assert len(calls) <= 1, calls  # equinox's own type probe, jnp.array(0)
+    assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(eqx.filter(loaded, eqx.is_array)))
+
+
 def test_save_overwrites_atomically(predictors, tmp_path):
     path = tmp_path / "tf.eqx"
     save_predictor(path, predictors["linear"])

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._serialised import read_leaves, skeleton
 from ..models import Quadrotor
 from ._lqr import HoverLQR
 from ._network import ACTIVATIONS, LearnedFeedback
@@ -60,6 +61,12 @@ def _header(controller) -> dict[str, Any]:
 
 
 def _skeleton(name: str, hyper: dict[str, Any], dtype):
+    """A controller of class `name` with the right structure, shapes and dtypes (NumPy zeros,
+    its constructors only traced: `landing_jax._serialised`)."""
+    return skeleton(lambda: _made(name, hyper, dtype))
+
+
+def _made(name: str, hyper: dict[str, Any], dtype):
     model = Quadrotor(mass=hyper["mass"], inertia=tuple(hyper["inertia"]))
     key = jax.random.key(0)
     if name == "LearnedFeedback":
@@ -122,7 +129,7 @@ def load_controller(path: str | os.PathLike):
                 raise ValueError(f"unsupported version {header.get('version')!r}")
             dtype = jax.dtypes.canonicalize_dtype(np.dtype(header["dtype"]))
             like = _skeleton(header["class"], header["hyperparameters"], dtype)
-            controller = eqx.tree_deserialise_leaves(f, like)
+            controller = read_leaves(f, like)
             if f.read(1):
                 raise ValueError("trailing data after the arrays")
         except Exception as e:

@@ -195,9 +195,11 @@ def _conclude_all(stages: Stages, execution: Execution, x0, e: dict, traced: boo
     ext = lambda s: Extremals(**{k: v[s : s + size] for k, v in e.items()})
     if traced:
         parts = [_conclude_traced(stages.concluding, x0[s : s + size], ext(s)) for s in starts]
-    else:
-        parts = map_concurrently(lambda s: stages.conclude(x0[s : s + size], ext(s)), starts, execution.workers)
-    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+        return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+    parts = map_concurrently(lambda s: stages.conclude(x0[s : s + size], ext(s)), starts, execution.workers)
+    # Joined in NumPy: eager JAX concatenations and slices compile once per field and batch
+    # size, about 35 small programs (some 1-2 s) in each new process and at each new size.
+    return jax.tree.map(lambda *a: np.concatenate([np.asarray(p) for p in a]), *parts)
 
 
 def solve(x0: ArrayLike, problem: LandingProblem | None = None, warm_start: WarmStart | None = None,
@@ -243,7 +245,8 @@ def solve(x0: ArrayLike, problem: LandingProblem | None = None, warm_start: Warm
     if not traced:
         x0_np = np.concatenate([np.asarray(x0), np.full((padded - batch, 12), np.nan, x0.dtype)])
         e = _extremals_host(stages, execution, x0_np)
-        return jax.tree.map(lambda a: a[:batch], _conclude_all(stages, execution, jnp.asarray(x0_np), e, False))
+        # One transfer to JAX arrays (on the default device), which compiles nothing.
+        return jax.device_put(jax.tree.map(lambda a: a[:batch], _conclude_all(stages, execution, x0_np, e, False)))
     x0p = jnp.concatenate([x0, jnp.full((padded - batch, 12), jnp.nan, x0.dtype)])
     e = _extremals_traced(stages, problem, execution, x0p)
     return jax.tree.map(lambda a: a[:batch], _conclude_all(stages, execution, x0p, e, True))

@@ -20,6 +20,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from .._serialised import read_leaves, skeleton
 from ._predictors import (
     AbstractTfPredictor,
     ConstantTfPredictor,
@@ -59,13 +60,13 @@ def _skeleton(name: str, hyperparameters: dict[str, Any], dtype: np.dtype) -> Ab
         names = tuple(hyperparameters["feature_names"])
         return LinearTfPredictor(np.zeros(len(names), dtype), np.zeros((), dtype), names)
     if name == "MLPTfPredictor":
-        return MLPTfPredictor(
+        return skeleton(lambda: MLPTfPredictor(  # shapes only: `landing_jax._serialised`
             width_size=int(hyperparameters["width_size"]),
             depth=int(hyperparameters["depth"]),
             activation=str(hyperparameters["activation"]),
             dtype=dtype,
             key=jax.random.key(0),
-        )
+        ))
     raise ValueError(f"unknown predictor class {name!r}")
 
 
@@ -115,7 +116,7 @@ def load_predictor(path: str | os.PathLike) -> AbstractTfPredictor:
             # is disabled (without asking JAX for float64, which would warn).
             dtype = jax.dtypes.canonicalize_dtype(np.dtype(header["dtype"]))
             like = _skeleton(header["class"], header["hyperparameters"], dtype)
-            predictor = eqx.tree_deserialise_leaves(f, like)
+            predictor = read_leaves(f, like)
             if f.read(1):
                 raise ValueError("trailing data after the arrays")
         except Exception as e:
