@@ -67,7 +67,8 @@ def main(argv=None):
         ok.append(bool(s.success[0]))
     out["singles_s"] = times
     out["singles_solved"] = int(sum(ok))
-    print(f"{args.singles} single states: max {max(times):.2f} s, median {np.median(times):.2f} s", flush=True)
+    if times:
+        print(f"{args.singles} single states: max {max(times):.2f} s, median {np.median(times):.2f} s", flush=True)
 
     made_before = len([p for p in programs_made() if p["source"] == "compiled"])
     out["sizes"] = {}
