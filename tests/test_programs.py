@@ -391,16 +391,21 @@ def test_near_the_memory_map_limit_the_least_recently_run_programs_are_released(
     # one is loaded again from the disk cache when next called.
     from landing_jax.pipeline import _programs
 
+    # The process's maps modelled from the start, not read: a long-lived worker of the suite
+    # holds more than half the real limit in programs outside this test's registry, so the
+    # real count made each compile below release the test's earlier programs (CI failed so).
+    # Each program holds 30: under a limit of 1000 nothing is released while they are made;
+    # under 100, three are past half of it and one is below 0.4 of it.
+    limit = [1000]
+    monkeypatch.setattr(_programs, "_map_limit", lambda: limit[0])
+    monkeypatch.setattr(_programs, "_map_count",
+                        lambda: 30 * sum(p._compiled is not None for p in _programs._PROGRAMS.values()))
     monkeypatch.setattr(_programs, "_PROGRAMS", {})
     progs = [program(f"released{k}", _fn, (Scale(3.0, k + 1), np.zeros(5)), cache=tmp_path) for k in range(3)]
     for k, prog in enumerate(progs):  # compiled, stored and run in this order
         prog(Scale(3.0, k + 1), np.arange(5.0))
-    # The process's maps modelled, not read: where /proc/self/maps cannot be read (some CI
-    # sandboxes) nothing is released, and the real count depends on what else the process holds.
-    # Each program holds 30 of a limit of 100: three are past half of it, one is below 0.4 of it.
-    monkeypatch.setattr(_programs, "_map_limit", lambda: 100)
-    monkeypatch.setattr(_programs, "_map_count",
-                        lambda: 30 * sum(p._compiled is not None for p in _programs._PROGRAMS.values()))
+    assert all(p._compiled is not None for p in progs)
+    limit[0] = 100
     assert _programs.release_unused(keep=progs[2]) == 2
     assert progs[0]._compiled is None and progs[1]._compiled is None and progs[2]._compiled is not None
     (out,) = progs[0](Scale(2.0, 1), np.arange(5.0))
@@ -413,12 +418,13 @@ def test_near_the_memory_map_limit_the_least_recently_run_programs_are_released(
 def test_where_the_memory_maps_cannot_be_counted_nothing_is_released(tmp_path, monkeypatch):
     from landing_jax.pipeline import _programs
 
-    monkeypatch.setattr(_programs, "_PROGRAMS", {})
-    prog = program("unreleased", _fn, (Scale(3.0, 1), np.zeros(5)), cache=tmp_path)
-    prog(Scale(3.0, 1), np.arange(5.0))
     monkeypatch.setattr(_programs, "_map_limit", lambda: 100)
     monkeypatch.setattr(_programs, "_map_count", lambda: None)
-    assert _programs.release_unused() == 0 and prog._compiled is not None
+    monkeypatch.setattr(_programs, "_PROGRAMS", {})
+    made = [program(f"unreleased{k}", _fn, (Scale(3.0, k + 1), np.zeros(5)), cache=tmp_path) for k in range(2)]
+    for k, prog in enumerate(made):
+        prog(Scale(3.0, k + 1), np.arange(5.0))
+    assert _programs.release_unused() == 0 and all(p._compiled is not None for p in made)
 
 
 def test_where_proc_cannot_be_read_the_memory_maps_are_estimated_from_the_live_programs(tmp_path, monkeypatch):
