@@ -64,10 +64,9 @@ def _group(item) -> str:
 _FIRST_GROUPS = {"pipeline": 0, "test_gradients.py": 1, "test_solver.py": 2, "sharded": 3}
 
 
-@pytest.hookimpl(tryfirst=True)
 def pytest_configure(config):
-    # One line in the log on what `release_unused` can see here (the memory maps it counts
-    # against the kernel's limit): a CI failure once showed it could count nothing.
+    # One line in the log on what `release_unused` sees here: the memory maps it counts, against
+    # the kernel's limit (a run on another machine can then say whether the count is read).
     if os.environ.get("PYTEST_XDIST_WORKER") is None:
         from landing_jax.pipeline import _programs
 
@@ -75,6 +74,7 @@ def pytest_configure(config):
               file=sys.stderr)
 
 
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """Group the tests for pytest-xdist and order them: the longest groups first, and in the
     pipeline group the notebooks last (when the cache holds the pipeline's programs)."""

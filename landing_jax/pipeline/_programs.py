@@ -448,10 +448,10 @@ def _computations(compiled) -> int:
 
 
 #: Memory maps per HLO computation of a live executable, and those of a process before any,
-#: for `_map_count`'s estimate where /proc cannot be read: dropping each of the fast path's
-#: six programs in turn freed 16,164 maps for 10,465 computations (1.4 to 2.8 per program, the
-#: largest 1.4-1.5: experiments/studies/maps_per_computation.py); 2, to err towards releasing early, and not so far
-#: that one program set alone (about 23,000 estimated) would be released.
+#: for `_map_count`'s estimate where /proc cannot be read: dropping each of the fast path's six
+#: programs in turn freed 16,165 maps for 10,465 computations (1.4 to 2.8 per program, the
+#: largest 1.4-1.5; experiments/studies/maps_per_computation.py). 2, to err towards releasing
+#: early, and not so far that one program set alone (about 23,000 estimated) is released.
 _MAPS_PER_COMPUTATION = 2
 _MAPS_BASE = 2000
 _MAPS_PATHS = ("/proc/self/maps", "/proc/{pid}/maps")
@@ -459,8 +459,8 @@ _MAPS_PATHS = ("/proc/self/maps", "/proc/{pid}/maps")
 
 def _map_count() -> int | None:
     """This process's memory maps: counted in /proc (/proc/self can be missing where
-    /proc/<pid> is not), else estimated from the live programs' HLO computations (the
-    suite's CI once read nothing there); None where neither can be had."""
+    /proc/<pid> is not), else estimated from the live programs' HLO computations (a system
+    without /proc); None where neither can be had."""
     for path in _MAPS_PATHS:
         try:
             with open(path.format(pid=os.getpid()), "rb") as fh:

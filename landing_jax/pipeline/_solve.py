@@ -230,7 +230,7 @@ def solve(x0: ArrayLike, problem: LandingProblem | None = None, warm_start: Warm
 
     **Returns:**
     A `LandingSolution` with a leading batch axis (B = 1 for a single state), rows in input
-    order.
+    order; outside a transformation its arrays are on the default device.
     """
     x0 = _validated_x0(x0)
     problem, warm, execution = _resolve(problem, warm_start, execution, library)
