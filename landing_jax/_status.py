@@ -23,6 +23,7 @@ class Status(enum.IntEnum):
     CONTINUATION_FAILED = 8
     NEGATIVE_FINAL_TIME = 9
     VERIFICATION_FAILED = 10
+    KNOWN_EXTREMAL = 11
 
     @property
     def message(self) -> str:
@@ -41,6 +42,8 @@ _MESSAGES = {
     Status.CONTINUATION_FAILED: "the continuation (space marching) did not reach the initial state",
     Status.NEGATIVE_FINAL_TIME: "the free-time solve converged to a non-positive final time",
     Status.VERIFICATION_FAILED: "independent verification (re-integration) failed",
+    Status.KNOWN_EXTREMAL: "the cheapest-extremal check's march reached the extremal the row has already "
+                           "(not solved again on the final mesh)",
 }
 
 

@@ -106,7 +106,7 @@ def _extremals(status, cost, turn, tf):
     """The cascade's per-row extremal fields (as a dict of NumPy arrays) that its checks read."""
     return {"status": np.asarray(status, np.int32), "cost": np.asarray(cost, float),
             "turn": np.asarray(turn, float), "p": np.asarray(tf, float)[:, None],
-            "candidate": np.arange(len(status), dtype=np.int32)}
+            "y": np.zeros((len(status), 2, 24)), "candidate": np.arange(len(status), dtype=np.int32)}
 
 
 def classes(check, e, tf_pred, far_ratio=None) -> dict:
@@ -242,7 +242,7 @@ class _MadeUpStages:
     def __init__(self):
         self.calls = []
 
-    def warm(self, x0, turn, budget):
+    def warm(self, x0, turn, budget, own=None):
         import types
 
         self.calls.append((np.asarray(turn).copy(), np.asarray(budget).copy()))
@@ -418,7 +418,7 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
     rows, n = execution.rows, PROBLEM.n_nodes
     x0 = np.concatenate([states, np.full((rows - len(states), 12), np.nan)])
     front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
-                                     np.full(rows, stages.full_budget, np.int32))
+                                     np.full(rows, stages.full_budget, np.int32), np.full((rows, 13), np.nan))
     assert front.tau.shape[1] == n
     # Row 0 as if its error estimate were above tol: the finer solve re-solves it.
     front = dataclasses.replace(front, status=front.status.at[0].set(Status.TOLERANCE_NOT_MET))
@@ -448,7 +448,7 @@ def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds
     x0 = np.full((rows, 12), np.nan)
     x0[5:7] = states[:2]
     front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
-                                     np.full(rows, stages.full_budget, np.int32))
+                                     np.full(rows, stages.full_budget, np.int32), np.full((rows, 13), np.nan))
     assert np.all(np.asarray(front.status)[5:7] == Status.SUCCESS)
 
     def marked(which):
@@ -462,6 +462,33 @@ def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds
     for a, b in zip(jax.tree.leaves(crowded), jax.tree.leaves(alone)):
         if np.ndim(a) and np.shape(a)[0] == rows:
             np.testing.assert_array_equal(np.asarray(a)[5:7], np.asarray(b)[5:7])
+
+
+def test_a_check_march_that_reaches_the_rows_own_extremal_is_not_solved_again(states):
+    # The cheapest-extremal check's screen (ExtremalCheck.screen): given the (t_f, lambda(0))
+    # of the extremal each row has, a march that reaches it again reports KNOWN_EXTREMAL, with
+    # no second final solve; a row whose known extremal is another (lambda(0) doubled here) or
+    # none (NaN) is solved as without the screen.
+    from landing_jax.pipeline import default_execution, default_warm_start
+    from landing_jax.pipeline._solve import Stages
+    from landing_jax.pipeline._stages import LandingPipeline
+
+    execution = default_execution()
+    pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
+    stages = Stages(pipeline, execution, jnp.float64)
+    rows = execution.rows
+    x0 = np.full((rows, 12), np.nan)
+    x0[:4] = np.concatenate([states[:2], states[:2]])
+    args = (stages.search, x0, np.zeros(rows, np.int32), np.full(rows, stages.full_budget, np.int32))
+    first = stages.programs["front"](*args, np.full((rows, 13), np.nan))
+    assert np.all(np.asarray(first.status)[:4] == Status.SUCCESS)
+    own = np.concatenate([np.asarray(first.p), np.asarray(first.y)[:, 0, 12:]], axis=1)
+    own[2, 1:] *= 2.0
+    own[3] = np.nan
+    again = stages.programs["front"](*args, own)
+    np.testing.assert_array_equal(np.asarray(again.status)[:4], [Status.KNOWN_EXTREMAL] * 2 + [Status.SUCCESS] * 2)
+    np.testing.assert_allclose(np.asarray(again.y)[2:4], np.asarray(first.y)[2:4], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(again.p)[2:4], np.asarray(first.p)[2:4], rtol=1e-12)
 
 
 def test_transformations_of_solve_take_the_fast_path_and_give_its_answers(states):

@@ -74,7 +74,7 @@ def main(argv=None):
         late = first["p"][:n, 0][rows] > rec["tf_pred"][:n][rows]
         group = np.where(~ok1[rows], "failed", np.where(size > check.turn, "far", np.where(
             size > check.mirror, "wide", np.where(late, "small_late", "small_on_time"))))
-        solved = other["status"] == Status.SUCCESS
+        solved = np.isin(other["status"], cascade.DONE)  # KNOWN_EXTREMAL: reached the row's own
         steps, cost, c0 = other["homotopy_steps"], other["cost"], first["cost"][:n][rows]
         gain = np.where(solved, (c0 - cost) / c0, -np.inf)
         paid = solved & (gain > 1e-4) & (np.abs(cost - final[rows]) <= 1e-12 * final[rows])

@@ -52,7 +52,7 @@ def main(argv=None):
         rec["t"] = time.perf_counter()
         e = shipped(stages, x0, execution, dataclasses.replace(check, retry=None), tf_pred, far_ratio, record=record)
         rows, turn, other = rec["rows"], rec["turn"], rec["other"]
-        failed = np.flatnonzero((other["status"] != Status.SUCCESS) & ~np.isin(other["status"], cascade.BAD_INPUT))
+        failed = np.flatnonzero(~np.isin(other["status"], cascade.DONE + cascade.BAD_INPUT))
         t = time.perf_counter()
         again = cascade.run_chunks(stages.warm, x0[rows[failed]], stages.rows, execution.workers, turn[failed],
                                    np.full(failed.size, args.retry, np.int32))

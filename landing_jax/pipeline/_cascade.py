@@ -157,6 +157,19 @@ def second_round(check, e: dict, replaced: np.ndarray, tried: dict) -> tuple[np.
     return np.asarray(rows, np.int64), np.asarray(turns, np.int32), np.asarray(budgets, np.int32)
 
 
+def _own(check, e: dict, rows: np.ndarray) -> np.ndarray:
+    """The (t_f, lambda(0)) of each row's extremal in `e`, against which the extra solves'
+    marches are screened (`ExtremalCheck.screen`): NaN where the row has none, or the screen
+    is off."""
+    own = np.concatenate([e["p"][rows, :1], e["y"][rows, 0, 12:]], axis=1)
+    keep = (e["status"][rows] == Status.SUCCESS) & check.screen
+    return np.where(keep[:, None], own, np.nan)
+
+
+#: The extra solves' statuses whose pair is done: a verified extremal, or the row's own again.
+DONE = (Status.SUCCESS, Status.KNOWN_EXTREMAL)
+
+
 def _ignore(part: str, **values) -> None:
     pass
 
@@ -187,8 +200,8 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     rows = np.concatenate([r for r, _ in extra])
     turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
     budget = np.full(rows.size, check.trials, np.int32)
-    other = run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
-    tried = dict(zip(zip(rows.tolist(), turn.tolist()), (other["status"] == Status.SUCCESS).tolist()))
+    other = run_chunks(stages.warm, x0[rows], size, workers, turn, budget, _own(check, e, rows))
+    tried = dict(zip(zip(rows.tolist(), turn.tolist()), np.isin(other["status"], DONE).tolist()))
     start, replaced = 0, []
     for r, _ in extra:  # one class at a time: a row may be solved again from several
         replaced.append(keep_cheaper(e, r, {k: v[start : start + r.size] for k, v in other.items()}))
@@ -196,7 +209,7 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     record("first_round", rows=rows, turn=turn, budget=budget, other=other, e=e)
     rows, turn, budget = second_round(check, e, np.unique(np.concatenate(replaced)), tried)
     if rows.size:
-        again = run_chunks(stages.warm, x0[rows], size, workers, turn, budget)
+        again = run_chunks(stages.warm, x0[rows], size, workers, turn, budget, _own(check, e, rows))
         for c in np.unique(turn):  # a row appears at most once per class
             mine = turn == c
             keep_cheaper(e, rows[mine], {k: v[mine] for k, v in again.items()})

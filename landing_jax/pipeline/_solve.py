@@ -117,8 +117,8 @@ class Stages:
             # the cache like the stages (run eagerly, its operations compiled one by one took
             # 2.5 s and 1.6 s in each new process, more than loading every stage).
             self.programs["screen"] = make("screen", lambda p, x: _screen(p, x), (x0,), tuple)
-            self.programs["front"] = make("front", lambda p, x, t, b: p.front(x, t, b), (x0, idx, idx),
-                                          fields_of(Candidates))
+            self.programs["front"] = make("front", lambda p, x, t, b, o: p.front(x, t, b, o),
+                                          (x0, idx, idx, shape(rows, 13)), fields_of(Candidates))
             self.programs["assess"] = make("assess", lambda p, c: p.assess(c), (cand(m),), fields_of(Extremals))
         self.programs["conclude"] = make("conclude", lambda p, x, e: p.conclude(x, e), (x0, ext),
                                          fields_of(LandingSolution), self.concluding)
@@ -141,8 +141,13 @@ class Stages:
         tf_pred, far_ratio = self.programs["screen"](self.search, x0)
         return {"tf_pred": np.asarray(tf_pred), "far_ratio": np.asarray(far_ratio)}
 
-    def warm(self, x0, turn, budget) -> Extremals:
-        c = self.programs["front"](self.search, x0, turn, budget)
+    def warm(self, x0, turn, budget, own=None) -> Extremals:
+        """The fast path's `Extremals` of x0 from the library landings of class `turn`, each row
+        within its trial `budget`; `own`: (t_f, lambda(0)) of the extremal each row has already
+        (`LandingPipeline.front`; None: none)."""
+        if own is None:
+            own = np.full((x0.shape[0], 13), np.nan, x0.dtype)
+        c = self.programs["front"](self.search, x0, turn, budget, own)
         if self.pipeline.warm.refine_fraction > 0 and np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET):
             c = self.programs["refine"](self.search, c)
         else:  # the same result as `refine` where no row needs it, without its program

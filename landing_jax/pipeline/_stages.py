@@ -49,6 +49,13 @@ from ._solution import LandingSolution
 #: |theta| above this is refused: the Euler-angle kinematics is singular at pi/2.
 MAX_PITCH = 1.4
 
+#: The relative distance in t_f and in lambda(0) within which a march of the cheapest-extremal
+#: check has reached the extremal its row has already (`ExtremalCheck.screen`). On 932 such
+#: marches from 512 S0 states (seed 3902), those whose final solve gave the row's own extremal
+#: ended within 4.5e-3 of it in lambda(0) (4.1e-4 in t_f), those that gave another at 0.36 or
+#: more (docs/history.md, 21): two extremals of one x0 differ in their costates at t = 0.
+SAME_EXTREMAL = 0.03
+
 
 class Candidates(eqx.Module):
     """Candidate free-time solutions between the stages (candidate-major rows of C * B;
@@ -157,7 +164,8 @@ class LandingPipeline(eqx.Module):
                             max_mesh_refinements=self.warm.mesh_refinements, adapt_initial_mesh=self.warm.adapt_mesh)
 
     # ---- the fast path ----------------------------------------------------------------------
-    def front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"], trial_budget: Int[Array, " B"]) -> Candidates:
+    def front(self, x0: Float[Array, "B 12"], turn: Int[Array, " B"], trial_budget: Int[Array, " B"],
+              own: Float[Array, "B 13"] | None = None) -> Candidates:
         """The warm marches and the strict free-time solve on `n_nodes` nodes.
 
         **Arguments:**
@@ -165,6 +173,10 @@ class LandingPipeline(eqx.Module):
         - `turn`: (B,) the yaw-turn class of the library landings each row starts from
           (`LandingLibrary.nearest`; 0: the nearest of any).
         - `trial_budget`: (B,) warm-march trials of each candidate over all its starts.
+        - `own`: (B, 13) the (t_f, lambda(0)) of the extremal each row has already, where the
+          cheapest-extremal check solves it again (NaN where none; None: no row has one). A
+          march that reaches x0 within `SAME_EXTREMAL` of it is not solved again on `n_nodes`
+          nodes, and reports `Status.KNOWN_EXTREMAL`.
 
         **Returns:**
         The `Candidates` (`WarmStart.neighbours` per state), with a strict status each.
@@ -192,14 +204,16 @@ class LandingPipeline(eqx.Module):
         control = eqx.tree_at(lambda m: m.compaction, this.warm.march, self.compaction)
         march = warm_march(march_solver, free, x_start, jnp.tile(tau, (k * batch, 1)), y, tf, cand_x0, control,
                            active=cand_valid, trial_budget=jnp.tile(trial_budget, k))
-        guess = march.solution
+        guess, reached = march.solution, march.reached
+        known = jnp.zeros_like(reached) if own is None else reached & _same_extremal(guess, jnp.tile(own, (k, 1)))
         # Onto the final mesh: the march's coarse mesh is for warm starts only.
         fine_tau = jnp.linspace(0.0, 1.0, self.problem.n_nodes, dtype=dtype)
         fine_y = jax.vmap(lambda t, y_, f_: hermite_evaluate(t, y_, f_, fine_tau)[0])(guess.tau, guess.y, guess.f)
         guess = eqx.tree_at(lambda g: (g.tau, g.y), guess, (jnp.tile(fine_tau, (k * batch, 1)), fine_y))
         zero_turn = jnp.zeros(k * batch, dtype)
-        return self._final_solve(x0, in_status, guess, march.reached, cand_x0, guess.p[:, 0], zero_turn,
-                                 cand_valid, march.iterations, march.steps, self.warm_final_solver)
+        c = self._final_solve(x0, in_status, guess, reached & ~known, cand_x0, guess.p[:, 0], zero_turn,
+                              cand_valid, march.iterations, march.steps, self.warm_final_solver)
+        return eqx.tree_at(lambda c: c.status, c, jnp.where(known, Status.KNOWN_EXTREMAL, c.status).astype(jnp.int32))
 
     def from_guess(self, x0: Float[Array, "B 12"], y: Float[Array, "B N 24"], tf: Float[Array, " B"],
                    solver: CollocationSolver | None = None) -> Candidates:
@@ -406,6 +420,16 @@ class LandingPipeline(eqx.Module):
             thrust=masked(model.rotor_thrusts(us).astype(dtype)), cost_to_go=masked(ctg),
             in_initial_set=in_initial_set(jax.lax.stop_gradient(x0)), error=e.error, iterations=e.iterations,
             homotopy_steps=e.homotopy_steps, candidate=e.candidate, fast_path=e.fast & success)
+
+
+def _same_extremal(guess, own):
+    """Whether each march's end (`guess`: tau, y, p) is within `SAME_EXTREMAL` of `own`'s
+    (t_f, lambda(0)) (False where `own` is NaN). The march runs in x0's own axes (the library
+    landings are turned to x0's yaw), so its costates compare with the row's directly."""
+    tf, lam0 = guess.p[:, 0], guess.y[:, 0, 12:]
+    near_tf = jnp.abs(tf - own[:, 0]) <= SAME_EXTREMAL * jnp.abs(own[:, 0])
+    near_lam = jnp.linalg.norm(lam0 - own[:, 1:], axis=1) <= SAME_EXTREMAL * jnp.linalg.norm(own[:, 1:], axis=1)
+    return near_tf & near_lam
 
 
 def _free_bvp(model) -> PontryaginBVP:
