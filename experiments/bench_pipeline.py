@@ -67,7 +67,7 @@ def main(argv=None):
                         help="the cheapest-extremal check's far-landing ratio ('none': no such rule)")
     parser.add_argument("--check-retry", default=None,
                         help="the trials of its second round's failed solves ('none': no second round)")
-    parser.add_argument("--check-screen", default=None, choices=["on", "off"],
+    parser.add_argument("--check-skip-known", default=None, choices=["on", "off"],
                         help="its screen of the marches that reach the row's own extremal (default: shipped)")
     parser.add_argument("--out", default="results/bench_pipeline.json")
     args = parser.parse_args(argv)
@@ -84,7 +84,7 @@ def main(argv=None):
     configured_ = configured(**options)
     problem, warm = configured_["problem"], configured_["warm_start"]
     check_args = (args.check_turn, args.check_tf_margin, args.check_mirror, args.check_near, args.check_retry,
-                  args.check_screen)
+                  args.check_skip_known)
     if any(v is not None for v in check_args):
         value = lambda text, shipped: shipped if text is None else (None if text == "none" else float(text))
         check = dataclasses.replace(warm.check, turn=value(args.check_turn, warm.check.turn),
@@ -93,10 +93,11 @@ def main(argv=None):
                                     near=value(args.check_near, warm.check.near),
                                     retry=value(args.check_retry, warm.check.retry))
         check = dataclasses.replace(check, retry=None if check.retry is None else int(check.retry),
-                                    screen=check.screen if args.check_screen is None else args.check_screen == "on")
+                                    skip_known=check.skip_known if args.check_skip_known is None
+                                    else args.check_skip_known == "on")
         warm = dataclasses.replace(warm, check=check)
         options.update(check_turn=check.turn, check_tf_margin=check.tf_margin, check_mirror=check.mirror,
-                       check_near=check.near, check_retry=check.retry, check_screen=check.screen)
+                       check_near=check.near, check_retry=check.retry, check_screen=check.skip_known)
     execution = default_execution()
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, problem, warm).tf)

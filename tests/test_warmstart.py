@@ -465,7 +465,7 @@ def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds
 
 
 def test_a_check_march_that_reaches_the_rows_own_extremal_is_not_solved_again(states):
-    # The cheapest-extremal check's screen (ExtremalCheck.screen): given the (t_f, lambda(0))
+    # The cheapest-extremal check's screen (ExtremalCheck.skip_known): given the (t_f, lambda(0))
     # of the extremal each row has, a march that reaches it again reports KNOWN_EXTREMAL, with
     # no second final solve; a row whose known extremal is another (lambda(0) doubled here) or
     # none (NaN) is solved as without the screen.

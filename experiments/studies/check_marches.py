@@ -94,7 +94,7 @@ def main(argv=None):
         return shipped(stages, x0, execution, check, tf_pred, far_ratio, record=record)
 
     cascade.fast_path = fast_path  # the cascade looks it up at call time
-    jax.block_until_ready(landing_jax.solve(x0, warm_start=WarmStart(check=ExtremalCheck(screen=False))).cost)
+    jax.block_until_ready(landing_jax.solve(x0, warm_start=WarmStart(check=ExtremalCheck(skip_known=False))).cost)
     stages, rows, first, other = rec["stages"], rec["rows"], rec["first"], rec["other"]
     size, n = stages.rows, rec["rows"].size
     pad = -n % size

@@ -159,10 +159,10 @@ def second_round(check, e: dict, replaced: np.ndarray, tried: dict) -> tuple[np.
 
 def _own(check, e: dict, rows: np.ndarray) -> np.ndarray:
     """The (t_f, lambda(0)) of each row's extremal in `e`, against which the extra solves'
-    marches are screened (`ExtremalCheck.screen`): NaN where the row has none, or the screen
+    marches are screened (`ExtremalCheck.skip_known`): NaN where the row has none, or the screen
     is off."""
     own = np.concatenate([e["p"][rows, :1], e["y"][rows, 0, 12:]], axis=1)
-    keep = (e["status"][rows] == Status.SUCCESS) & check.screen
+    keep = (e["status"][rows] == Status.SUCCESS) & check.skip_known
     return np.where(keep[:, None], own, np.nan)
 
 

@@ -159,10 +159,10 @@ class ExtremalCheck(eqx.Module):
       second round). Row
       700 of seed 2907 turns +4.75 rad after the first round, and its solve from the landings
       turning far right needs more than 16 trials to find the mirror, 0.017% cheaper.
-    - `screen`: an extra solve whose march reaches x0 on the extremal the row has already
-      (`_stages.SAME_EXTREMAL`: t_f and lambda(0) within 3%) is not solved again on the final
-      mesh: most reach it (471 of 659 reached pairs, seed 3902), and their final solves, finer
-      meshes and checks only repeat the row's (docs/history.md, 21).
+    - `skip_known` (the screen): an extra solve whose march reaches x0 on the extremal the row
+      has already (`_stages.SAME_EXTREMAL`: t_f and lambda(0) within 3%) is not solved again on
+      the final mesh: most reach it (471 of 659 reached pairs, seed 3902), and their final
+      solves, finer meshes and checks only repeat the row's (docs/history.md, 21).
     - `outside`: rows outside the paper's S0 (`in_initial_set` False), where the library's
       landings (all from S0) are far, are solved by the full pipeline too: its homotopies from
       the origin find branches there that the warm starts miss (5.9% cheaper on one state).
@@ -176,7 +176,7 @@ class ExtremalCheck(eqx.Module):
     opposite: bool = eqx.field(static=True, default=True)
     trials: int = eqx.field(static=True, default=16)
     retry: int | None = eqx.field(static=True, default=64)
-    screen: bool = eqx.field(static=True, default=True)
+    skip_known: bool = eqx.field(static=True, default=True)
     outside: bool = eqx.field(static=True, default=True)
 
 

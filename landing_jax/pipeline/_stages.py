@@ -50,7 +50,7 @@ from ._solution import LandingSolution
 MAX_PITCH = 1.4
 
 #: The relative distance in t_f and in lambda(0) within which a march of the cheapest-extremal
-#: check has reached the extremal its row has already (`ExtremalCheck.screen`). On 932 such
+#: check has reached the extremal its row has already (`ExtremalCheck.skip_known`). On 932 such
 #: marches from 512 S0 states (seed 3902), those whose final solve gave the row's own extremal
 #: ended within 4.5e-3 of it in lambda(0) (4.1e-4 in t_f), those that gave another at 0.36 or
 #: more (docs/history.md, 21): two extremals of one x0 differ in their costates at t = 0.
