@@ -97,7 +97,7 @@ def main(argv=None):
                                     else args.check_skip_known == "on")
         warm = dataclasses.replace(warm, check=check)
         options.update(check_turn=check.turn, check_tf_margin=check.tf_margin, check_mirror=check.mirror,
-                       check_near=check.near, check_retry=check.retry, check_screen=check.skip_known)
+                       check_near=check.near, check_retry=check.retry, check_skip_known=check.skip_known)
     execution = default_execution()
     t0 = time.perf_counter()
     jax.block_until_ready(landing_jax.solve(x0, problem, warm).tf)

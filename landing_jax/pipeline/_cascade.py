@@ -178,7 +178,9 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
               far_ratio: np.ndarray | None = None, record=_ignore) -> dict:
     """The fast path's extremals of x0 (B, 12): `stages.warm(chunk, turn, budget)` on every row,
     then the extra solves of the cheapest-extremal check in two rounds (`extra_solves`,
-    `second_round`), each row keeping the cheapest verified extremal found.
+    `second_round`; `stages.warm(chunk, turn, budget, own)`, `own` the (t_f, lambda(0)) of each
+    row's extremal for `ExtremalCheck.skip_known`), each row keeping the cheapest verified
+    extremal found.
 
     `record(part, **values)` is called after each part, for studies of where the time goes
     and what each solve buys (`experiments/studies/check_profile.py`): `"first"` with the
