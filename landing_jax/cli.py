@@ -293,8 +293,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/dataset", help="output folder")
     p.add_argument("--n-paths", type=int, default=300, help="random initial states (default 300)")
     p.add_argument("--seed", type=int, default=0)
-    # 128: four programs of 32 rows per chunk, so that every core's worker has one to run
-    # (300 paths with the programs cached: 26.0 s against 44.8 s with chunks of 32).
+    # 128: several programs per chunk (sixteen of 8 rows on a CPU), so that every core's worker
+    # has one to run (measured with 32-row programs, four per chunk: 300 paths with the
+    # programs cached, 26.0 s against 44.8 s with chunks of 32).
     p.add_argument("--chunk-size", type=int, default=128,
                    help="paths per chunk file (and per cluster task); default 128")
     p.add_argument("--cluster", help=cluster_help + ": one task per chunk")

@@ -19,10 +19,18 @@ from .._devices import usable_cores
 from ..bvp import AbstractStaircase, KernelStaircase, LapackStaircase, default_staircase
 from ._programs import cache_dir
 
-#: Rows per compiled program of the fast path's stages: every batch runs through programs of
-#: this size (a batch of 1 is padded with rows that fail as bad input and cost little), so a
-#: process compiles each stage once (docs/results.md, "Compilation").
-ROWS = 32
+#: Rows per compiled program of the fast path's stages on a CPU: every batch runs through
+#: programs of this size (a batch of 1 is padded with rows that fail as bad input and cost
+#: little), so a process compiles each stage once (docs/results.md, "Compilation"). 8, not 32:
+#: a program of 8 rows has no compaction level (`Execution.compaction` leaves out sizes below
+#: 8), so each of its loops is traced once, and the front program compiled in 0.41-0.44x the
+#: time of 32 rows' (28.5 against 69.4 s, 31.5 against 72.4 s, in one process each) at the
+#: same throughput (batch 256: 1.01x the time, mean of 6 alternations; 4 rows: 1.17x) and
+#: faster single states (median 0.32 against 0.40 s); docs/history.md, 22.
+ROWS = 8
+#: Rows per compiled program of the fast path's stages on other backends (a GPU's parallelism
+#: is the batch; not measured against other sizes).
+ACCELERATOR_ROWS = 32
 #: Rows per compiled program of the full pipeline (the fallback): six candidate homotopies
 #: per row, and only the rows the fast path fails go there.
 FALLBACK_ROWS = 8
@@ -35,7 +43,8 @@ class Execution(eqx.Module):
     - `linear_solver`: the staircase solver of every Newton iteration (`KernelStaircase`:
       the compiled CPU kernels; `LapackStaircase`: jnp/LAPACK, the GPU's).
     - `compaction`: where every batched loop moves its last running rows into smaller batches.
-    - `rows`: rows per compiled program of the fast path; `fallback_rows`: of the full pipeline.
+    - `rows`: rows per compiled program of the fast path (`ROWS` on a CPU); `fallback_rows`:
+      of the full pipeline.
     - `workers`: programs that run at once, each in a host thread (a CPU's cores stay busy
       through the long tails of the solves).
     - `mesh`: devices over which each program's rows are split (`jax.shard_map`: paths are
@@ -44,14 +53,11 @@ class Execution(eqx.Module):
     """
 
     linear_solver: AbstractStaircase
-    # From 8 rows (a loop over 32 rows moves its last 8 running ones into a batch of 8; the
-    # full pipeline's 48 into 12): against none (the minimum of 32 left no size below the
-    # program's) 0.059-0.065 against 0.069-0.070 s/path at batch 256 and single states in a
-    # median 0.34 against 0.57 s; sizes down to 2 were about as fast and compiled longer
-    # (docs/history.md, 17). The half-size level (16 of 32 rows) is for the check's extra
-    # solves: about a third of them fail and run the whole trial budget, so a sub-batch
-    # rarely falls to 8 running rows before its end; 0.93x the time at batch 256 (mean of 3
-    # alternations), 10% more compile time (docs/history.md, 20.2).
+    # From 8 rows: the fast path's programs of 8 rows (`ROWS`) have no level, the full
+    # pipeline's loops over 48 rows (six candidates of 8) move their last running ones into
+    # batches of 24 and 12. With 32-row programs the levels bought 0.059-0.065 against
+    # 0.069-0.070 s/path at batch 256 (docs/history.md, 17; the half size 0.93x, 20.2); 8-row
+    # programs without levels are as fast and compile in less than half the time (22).
     compaction: Compaction = Compaction((0.5, 0.25, 0.0625), 8)
     rows: int = eqx.field(static=True, default=ROWS)
     fallback_rows: int = eqx.field(static=True, default=FALLBACK_ROWS)
@@ -89,14 +95,15 @@ def batch_mesh(devices=None) -> Mesh:
 @functools.cache
 def default_execution() -> Execution:
     """Return this machine's execution, resolved once: on a CPU the compiled kernels where
-    they load (else chunked LAPACK calls, which programs running at once need) and one worker
-    per usable core; elsewhere LAPACK on whole batches and one worker; every local device in
+    they load (else chunked LAPACK calls, which programs running at once need), programs of
+    `ROWS` rows and one worker per usable core; elsewhere LAPACK on whole batches, programs of
+    `ACCELERATOR_ROWS` rows and one worker; every local device in
     the mesh where there are several; the user's cache folder (`LANDING_JAX_CACHE_DIR`)."""
     cpu = jax.default_backend() == "cpu"
     devices = jax.local_device_count()
     workers = max(1, usable_cores() // devices) if cpu else 1
     linear = default_staircase(concurrent=workers > 1 or devices > 1)
-    return Execution(linear_solver=linear, workers=workers,
+    return Execution(linear_solver=linear, rows=ROWS if cpu else ACCELERATOR_ROWS, workers=workers,
                      mesh=batch_mesh() if devices > 1 else None, cache=cache_dir())
 
 
