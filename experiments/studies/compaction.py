@@ -1,11 +1,15 @@
-"""Compaction variants of the programs' loops, side by side in one process (issue 27).
+"""Compaction variants of the programs' loops, and rows per program, side by side in one
+process (issue 27).
 
     python experiments/studies/compaction.py '{"fractions": [0.25, 0.0625], "min_rows": 32}' \
         '{"fractions": [0.25, 0.0625], "min_rows": 8}' '{"fractions": [0.25, 0.0625], "min_rows": 2}' \
         --batch 256 --singles 12
 
-Each variant is a JSON object of `landing_jax.bvp.Compaction` fields, put into the default
-`Execution` (nothing else changes; answers must not). Per variant, in one process:
+    python experiments/studies/compaction.py '{"rows": 32}' '{"rows": 8}' '{"rows": 4}' --repeats 3
+
+Each variant is a JSON object of `landing_jax.bvp.Compaction` fields and optionally `rows`
+(`Execution.rows`), put into the default `Execution` (the fields it leaves out keep their
+defaults; nothing else changes, and answers must not). Per variant, in one process:
 
 1. the first call on `--batch` uniform S0 states (seed `--seed`, this study's own), which
    compiles the variant's programs (or loads them from the cache), and the background compiles
@@ -15,7 +19,8 @@ Each variant is a JSON object of `landing_jax.bvp.Compaction` fields, put into t
    same states for every variant), timed;
 3. the costs of every row against the first variant's (the largest relative difference).
 
-One JSON line per variant: compile seconds, seconds per path of the batch (each repeat), the
+One JSON line per variant: compile seconds (of the first call, and of every program it
+compiled, the background's included), seconds per path of the batch (each repeat), the
 single states' median and largest seconds and how many took at most 0.5 s, success counts and
 the cost difference.
 """
@@ -33,7 +38,7 @@ import numpy as np  # noqa: E402
 
 import landing_jax  # noqa: E402
 from landing_jax.bvp import Compaction  # noqa: E402
-from landing_jax.experimental import wait_for_background_compiles  # noqa: E402
+from landing_jax.experimental import programs_made, wait_for_background_compiles  # noqa: E402
 from landing_jax.models.quadrotor import sample_initial_states  # noqa: E402
 from landing_jax.pipeline import default_execution  # noqa: E402
 
@@ -53,13 +58,19 @@ def main(argv=None):
     for text in args.variants:
         fields = json.loads(text)
         fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
-        execution = dataclasses.replace(base, compaction=Compaction(**fields))
+        rows = fields.pop("rows", base.rows)
+        compaction = Compaction(**fields) if fields else base.compaction
+        execution = dataclasses.replace(base, rows=rows, compaction=compaction)
+        made = len(programs_made())
         start = time.perf_counter()
         sol = landing_jax.solve(batch, execution=execution)
         jax.block_until_ready(sol.cost)
         compile_s = time.perf_counter() - start
         wait_for_background_compiles()
-        runs.append(dict(variant=fields, execution=execution, compile_s=round(compile_s, 1), s_per_path=[],
+        programs = {p["name"]: round(p["seconds"], 1) for p in programs_made()[made:] if p["source"] == "compiled"}
+        fields = {**fields, "rows": rows}
+        runs.append(dict(variant=fields, execution=execution, compile_s=round(compile_s, 1),
+                         programs_compiled_s=programs, s_per_path=[],
                          singles_s=[], cost=np.asarray(sol.cost), success=int(np.asarray(sol.success).sum())))
     for _ in range(args.repeats):
         for run in runs:
