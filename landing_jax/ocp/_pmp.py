@@ -11,7 +11,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array, Float
 
 from .._linalg import spd_solve
@@ -74,6 +73,8 @@ class PontryaginSystem(eqx.Module):
             # numbers, and a several times smaller program at every call site).
             hess_u = jax.hessian(self.ocp.running_cost, argnums=1)(x, u_ref)
             return u_ref - spd_solve(hess_u, grad_u(x, lam, u_ref))
+        import optimistix as optx  # only for a model without the closed form (not at import)
+
         solver = optx.Newton(rtol=self.newton_control_tol, atol=self.newton_control_tol)
         sol = optx.root_find(lambda u, _: grad_u(x, lam, u), solver, u_ref, throw=False)
         return sol.value

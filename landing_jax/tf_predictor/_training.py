@@ -1,14 +1,22 @@
-"""Training of `MLPTfPredictor` by Adam on the mean squared error of t_f."""
+"""Training of `MLPTfPredictor` by Adam on the mean squared error of t_f.
+
+optax is imported where a network is trained, not with the package: `import landing_jax`
+(every new process that solves) need not pay for it.
+"""
+
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
 from ._predictors import MLPTfPredictor, _as_state
+
+if TYPE_CHECKING:
+    import optax
 
 
 def _trainable(model: MLPTfPredictor):
@@ -26,7 +34,7 @@ def _epoch(
     unravel,
     static,
     opt_state,
-    optimiser: optax.GradientTransformation,
+    optimiser: "optax.GradientTransformation",
     order: Int[Array, " S*b"],
     x_train: Float[Array, "N 12"],
     tf_train: Float[Array, " N"],
@@ -38,6 +46,8 @@ def _epoch(
     """Run one epoch: a scan of Adam steps over the minibatches of the shuffled training rows
     `order`. Return the new (flat_params, opt_state), the training RMSE over the epoch's
     minibatches and the validation RMSE after the epoch."""
+    import optax
+
     xb = x_train[order].reshape(n_batches, -1, x_train.shape[-1])
     yb = tf_train[order].reshape(n_batches, -1)
 
@@ -116,6 +126,8 @@ def train_mlp(
     )
     params, static = eqx.partition(model, _trainable(model))
     flat_params, unravel = ravel_pytree(params)  # one vector: fewer, larger Adam ops
+    import optax
+
     optimiser = optax.adam(learning_rate)
     opt_state = optimiser.init(flat_params)
     tf_std = jnp.std(tf_train)

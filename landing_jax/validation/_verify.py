@@ -7,9 +7,11 @@ end. A small defect on every segment (multiple shooting) proves an exact extrema
 returned one, which a single open-loop rollout over [0, t_f] cannot (it amplifies 1e-5 errors
 into metres). Boundary conditions, transversality and H(t_f) = 0 are checked on the returned
 values, and the cost is recomputed from the integrated running cost.
+
+diffrax is imported where a solution is verified, not with the package: `import landing_jax`
+(every new process that solves) need not pay for it.
 """
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -43,6 +45,7 @@ class Verification(eqx.Module):
 
 def _segment(pmp: PontryaginSystem, model, y0, length, rtol, atol):
     """Integrate (y, cost) over [0, length] from y0; return (y(length), cost)."""
+    import diffrax
 
     def field(t, state, args):
         y = state[:-1]

@@ -1,0 +1,81 @@
+"""One stage of the fast path lowered and compiled by itself, with XLA options given to that
+compile only: where its compile time goes (issue 27).
+
+    python experiments/studies/compile_stage.py front                      # the shipped execution
+    python experiments/studies/compile_stage.py front --rows 32            # programs of 32 rows
+    python experiments/studies/compile_stage.py front --options '{"xla_backend_optimization_level": 0}'
+
+Prints one JSON line: the seconds of tracing and lowering, and of XLA's compile; the size of the
+lowered program (characters, `while` loops, and the call sites of the staircase kernels: one
+factorisation site per traced Newton body); and, for `front`, the seconds of three runs of the
+compiled program on 64 S0 states of this study's own seed (in programs of `--rows` rows) and
+how many of the last program's rows it solved (the same for every option where the options
+change no answer). Nothing is read from or written to the cache folder.
+"""
+
+import argparse
+import collections
+import dataclasses
+import json
+import re
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from landing_jax.models import sample_initial_states  # noqa: E402
+from landing_jax.pipeline import default_execution  # noqa: E402
+from landing_jax.pipeline._solve import _UNSET, LandingPipeline, Stages, _resolve  # noqa: E402
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("stage", choices=["screen", "front", "assess", "conclude", "refine", "full"])
+    parser.add_argument("--rows", type=int, help="rows per program (default: the shipped execution's)")
+    parser.add_argument("--options", default="{}", help="XLA compile options as JSON (this compile only)")
+    parser.add_argument("--seed", type=int, default=4001)
+    args = parser.parse_args(argv)
+    options = json.loads(args.options)
+    execution = default_execution()
+    if args.rows:
+        execution = dataclasses.replace(execution, rows=args.rows)
+    execution = dataclasses.replace(execution, cache=None)
+    problem, warm, execution = _resolve(None, None, execution, _UNSET)
+    pipeline = LandingPipeline(problem, warm, execution.linear_solver, execution.compaction)
+    stages = Stages(pipeline, execution, jnp.float64)
+    prog = stages.programs[args.stage]
+
+    t0 = time.perf_counter()
+    lowered = jax.jit(prog._flat).lower(*prog._avals)
+    text = lowered.as_text()
+    t1 = time.perf_counter()
+    compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
+    t2 = time.perf_counter()
+    calls = collections.Counter(re.findall(r"custom_call @(\w+)\(", text))
+    out = {"stage": args.stage, "rows": execution.rows, "options": options, "lower_s": round(t1 - t0, 2),
+           "compile_s": round(t2 - t1, 2), "lowered_chars": len(text), "while_loops": text.count("stablehlo.while"),
+           "kernel_calls": dict(calls)}
+    if args.stage == "front":
+        prog._compiled, prog.source = compiled, "this study"
+        rows = execution.rows
+        x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), 64))
+        turn, budget = np.zeros(rows, np.int32), np.full(rows, stages.full_budget, np.int32)
+        own = np.full((rows, 13), np.nan)
+        runs = []
+        for _ in range(3):
+            start = time.perf_counter()
+            for s in range(0, 64, rows):
+                c = prog(stages.search, x0[s : s + rows], turn, budget, own)
+            runs.append(round(time.perf_counter() - start, 3))
+        out["run_64_s"] = runs
+        out["last_program_solved"] = int((np.asarray(c.status) == 0).sum())
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
