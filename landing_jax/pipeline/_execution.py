@@ -26,8 +26,8 @@ from ._programs import cache_dir
 #: 8), so each of its loops is traced once, and front compiled in 27.0 against 59.2 s and
 #: loaded in 1.3-1.4 against 6.6 s; a new process on a machine that has solved imports and
 #: lands in 3.3-4.3 against 6.7-10.4 s. The price is the loops' tails, paid per program: batch
-#: 256 takes 1.12-1.17x the time (`Execution(rows=32)` for long batch jobs). 4 rows: 1.41x,
-#: no shorter compile (docs/history.md, 22).
+#: 256 takes 1.12-1.29x the time (`Execution(rows=32)` for long batch jobs). 4 rows: 1.41x,
+#: no shorter compile; 16 rows: 0.88x of 32 rows' compile, no faster (docs/history.md, 22).
 ROWS = 8
 #: Rows per compiled program of the fast path's stages on other backends (a GPU's parallelism
 #: is the batch; not measured against other sizes).
@@ -58,7 +58,7 @@ class Execution(eqx.Module):
     # pipeline's loops over 48 rows (six candidates of 8) move their last running ones into
     # batches of 24 and 12. With 32-row programs the levels bought 0.059-0.065 against
     # 0.069-0.070 s/path at batch 256 (docs/history.md, 17; the half size 0.93x, 20.2); 8-row
-    # programs without levels compile front in less than half the time, for 1.12-1.17x the
+    # programs without levels compile front in less than half the time, for 1.12-1.29x the
     # time at batch 256 (22).
     compaction: Compaction = Compaction((0.5, 0.25, 0.0625), 8)
     rows: int = eqx.field(static=True, default=ROWS)
