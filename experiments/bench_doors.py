@@ -11,7 +11,8 @@ In order, in this one process, as a notebook user would:
 4. `jax.grad` of the total cost of `--grad` S0 states: its first call, then the forward and
    the gradient again (after compilation), and max |grad - lambda(0)| / max |lambda(0)|.
 Reports the seconds of every call, and every compiled program of the process: where it came
-from (compiled, or loaded from the cache folder) and the seconds that took. The states are
+from (compiled, or loaded from the cache folder) and the seconds that took, and those of its
+unoptimised executable where one was compiled first (a fresh machine: `Program.quick`). The states are
 this benchmark's own (seed 2701). The last printed line is one JSON object.
 """
 
@@ -98,7 +99,9 @@ def main(argv=None):
 
     made = programs_made()
     out["programs"] = made
-    out["compile_s_total"] = sum(p["seconds"] for p in made if p["source"] == "compiled")
+    # Unoptimised executables first, on a fresh machine (`Program.quick`): their compiles count too.
+    out["quick_compile_s_total"] = sum(p["quick_seconds"] for p in made)
+    out["compile_s_total"] = sum(p["seconds"] for p in made if p["source"] == "compiled") + out["quick_compile_s_total"]
     out["load_s_total"] = sum(p["seconds"] for p in made if p["source"] == "cache")
     print(json.dumps(out))
     return 0

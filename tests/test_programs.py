@@ -306,6 +306,60 @@ def test_a_program_needed_later_is_loaded_from_the_cache_when_first_called(tmp_p
     np.testing.assert_array_equal(out, 2.0 * np.arange(5.0) ** 2)
 
 
+def test_a_quick_program_runs_unoptimised_until_its_own_is_ready(tmp_path, monkeypatch):
+    # A fresh machine's first landing runs front unoptimised (compiled in two thirds of the
+    # time) while front itself compiles in the background; only front itself is stored.
+    name = f"quick-{os.getpid()}-{id(tmp_path)}"
+    prog = program(name, _fn, (Scale(3.0), np.zeros(5)), cache=tmp_path, quick=True)
+    release = threading.Event()
+    own_compile = prog.compile
+    monkeypatch.setattr(prog, "compile", lambda: (release.wait(60), own_compile())[1])
+    compile_in_background([prog], [prog])
+    try:
+        (out,) = prog(Scale(2.0), np.arange(5.0))
+        np.testing.assert_array_equal(out, 2.0 * np.arange(5.0) ** 2)
+        assert prog.source is None and prog.quick_seconds > 0.0  # the unoptimised one ran
+        assert not list((tmp_path / "programs").glob(f"{name}-*.bin"))
+        # A call that will not run it (a long batch: `Stages.quick`) waits for the program's own.
+        waited = []
+        patient = threading.Thread(target=lambda: waited.append(prog(Scale(2.0), np.ones(5), quick=False)))
+        patient.start()
+        patient.join(0.5)
+        assert not waited  # its own compile is held, so it cannot have returned
+    finally:
+        release.set()
+    patient.join(60)
+    np.testing.assert_array_equal(waited[0][0], 2.0 * np.ones(5))
+    wait_for_background_compiles()
+    assert prog.source == "compiled" and prog._quick is None  # replaced, and let go
+    (out,) = prog(Scale(2.0), np.arange(5.0))
+    np.testing.assert_array_equal(out, 2.0 * np.arange(5.0) ** 2)
+    assert len(list((tmp_path / "programs").glob(f"{name}-*.bin"))) == 1
+
+
+def test_a_quick_program_the_cache_holds_is_loaded_not_compiled_again(tmp_path):
+    name = f"quick-cached-{os.getpid()}-{id(tmp_path)}"
+    Program(name, _fn, (Scale(3.0), np.zeros(5)), cache=tmp_path)(Scale(3.0), np.zeros(5))  # stored
+    again = Program(name, _fn, (Scale(3.0), np.zeros(5)), cache=tmp_path, quick=True)
+    compile_in_background([again], [again])
+    assert again.source == "cache" and again.quick_seconds == 0.0
+    wait_for_background_compiles()
+    assert again.source == "cache"
+
+
+def test_a_quick_program_whose_quick_compile_fails_is_compiled_by_its_call(tmp_path, monkeypatch):
+    from landing_jax.pipeline import _programs
+
+    name = f"quick-fails-{os.getpid()}-{id(tmp_path)}"
+    prog = program(name, _fn, (Scale(3.0), np.zeros(5)), cache=tmp_path, quick=True)
+    monkeypatch.setattr(_programs, "QUICK_OPTIONS", {"no_such_xla_option": 1})
+    compile_in_background([prog])  # not in `ahead`: its own compile goes first there
+    (out,) = prog(Scale(2.0), np.ones(5))
+    np.testing.assert_array_equal(out, 2.0 * np.ones(5))
+    assert prog.source == "compiled"
+    wait_for_background_compiles()
+
+
 def test_a_load_waits_while_a_program_runs():
     from landing_jax.pipeline._programs import _XlaGuard
 

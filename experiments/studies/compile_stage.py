@@ -4,6 +4,8 @@ compile only: where its compile time goes (issue 27).
     python experiments/studies/compile_stage.py front                      # the shipped execution
     python experiments/studies/compile_stage.py front --rows 32            # programs of 32 rows
     python experiments/studies/compile_stage.py front --options '{"xla_backend_optimization_level": 0}'
+    python experiments/studies/compile_stage.py front --options '{}' \
+        --options '{"xla_backend_optimization_level": 1}' --repeats 3
 
 Prints one JSON line: the seconds of tracing and lowering, and of XLA's compile; the size of the
 lowered program (characters, `while` loops, and the call sites of the staircase kernels: one
@@ -11,6 +13,10 @@ factorisation site per traced Newton body); and, for `front`, the seconds of thr
 compiled program on 64 S0 states of this study's own seed (in programs of `--rows` rows) and
 how many of the last program's rows it solved (the same for every option where the options
 change no answer). Nothing is read from or written to the cache folder.
+
+With several `--options` and `--repeats N`, the stage is lowered once and compiled N times with
+each set of options in turn (A, B, A, B, ...), one JSON line per compile: consecutive processes
+of one compile move by more than 1.2x on this machine, so options are compared side by side.
 """
 
 import argparse
@@ -36,10 +42,12 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("stage", choices=["screen", "front", "assess", "conclude", "refine", "full"])
     parser.add_argument("--rows", type=int, help="rows per program (default: the shipped execution's)")
-    parser.add_argument("--options", default="{}", help="XLA compile options as JSON (this compile only)")
+    parser.add_argument("--options", action="append", help="XLA compile options as JSON (this compile only); "
+                        "several: compiled in turn")
+    parser.add_argument("--repeats", type=int, default=1, help="rounds of compiling every set of options")
     parser.add_argument("--seed", type=int, default=4001)
     args = parser.parse_args(argv)
-    options = json.loads(args.options)
+    variants = [json.loads(text) for text in (args.options or ["{}"])]
     execution = default_execution()
     if args.rows:
         execution = dataclasses.replace(execution, rows=args.rows)
@@ -52,29 +60,34 @@ def main(argv=None):
     t0 = time.perf_counter()
     lowered = jax.jit(prog._flat).lower(*prog._avals)
     text = lowered.as_text()
-    t1 = time.perf_counter()
-    compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
-    t2 = time.perf_counter()
+    lower_s = round(time.perf_counter() - t0, 2)
     calls = collections.Counter(re.findall(r"custom_call @(\w+)\(", text))
-    out = {"stage": args.stage, "rows": execution.rows, "options": options, "lower_s": round(t1 - t0, 2),
-           "compile_s": round(t2 - t1, 2), "lowered_chars": len(text), "while_loops": text.count("stablehlo.while"),
-           "kernel_calls": dict(calls)}
-    if args.stage == "front":
-        prog._compiled, prog.source = compiled, "this study"
-        rows = execution.rows
-        x0 = np.asarray(sample_initial_states(jax.random.key(args.seed), 64))
-        turn, budget = np.zeros(rows, np.int32), np.full(rows, stages.full_budget, np.int32)
-        own = np.full((rows, 13), np.nan)
-        runs = []
-        for _ in range(3):
-            start = time.perf_counter()
-            for s in range(0, 64, rows):
-                c = prog(stages.search, x0[s : s + rows], turn, budget, own)
-            runs.append(round(time.perf_counter() - start, 3))
-        out["run_64_s"] = runs
-        out["last_program_solved"] = int((np.asarray(c.status) == 0).sum())
-    print(json.dumps(out), flush=True)
+    for round_ in range(args.repeats):
+        for options in variants:
+            t1 = time.perf_counter()
+            compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
+            t2 = time.perf_counter()
+            out = {"stage": args.stage, "rows": execution.rows, "options": options, "round": round_,
+                   "lower_s": lower_s, "compile_s": round(t2 - t1, 2), "lowered_chars": len(text),
+                   "while_loops": text.count("stablehlo.while"), "kernel_calls": dict(calls)}
+            if args.stage == "front":
+                out.update(_run_front(prog, compiled, stages, execution.rows, args.seed))
+            print(json.dumps(out), flush=True)
     return 0
+
+
+def _run_front(prog, compiled, stages, rows, seed) -> dict:
+    prog._compiled, prog.source = compiled, "this study"
+    x0 = np.asarray(sample_initial_states(jax.random.key(seed), 64))
+    turn, budget = np.zeros(rows, np.int32), np.full(rows, stages.full_budget, np.int32)
+    own = np.full((rows, 13), np.nan)
+    runs = []
+    for _ in range(3):
+        start = time.perf_counter()
+        for s in range(0, 64, rows):
+            c = prog(stages.search, x0[s : s + rows], turn, budget, own)
+        runs.append(round(time.perf_counter() - start, 3))
+    return {"run_64_s": runs, "last_program_solved": int((np.asarray(c.status) == 0).sum())}
 
 
 if __name__ == "__main__":

@@ -274,14 +274,18 @@ class Program:
       result cannot be pickled with the executable (equinox treedefs do not unpickle), and
       tracing the stage again for it would cost seconds.
     - `cache`: the cache folder (default `cache_dir()`; None: no disk cache).
+    - `quick`: on a machine whose disk cache lacks it, `compile_in_background` first compiles
+      it without optimisation (`compile_quick`), and calls run that until this executable is
+      ready.
 
     Calling it with arguments of the same structure runs the compiled executable; `compile()`
     makes (or loads) it, once, and is safe to call from several threads at once.
     """
 
     def __init__(self, name: str, fn: Callable, args: tuple, result: Callable = tuple,
-                 cache: Path | None | str = "default"):
+                 cache: Path | None | str = "default", quick: bool = False):
         self.name = name
+        self.quick = quick
         self._fn = fn
         self._result = result
         dynamic, static = eqx.partition(args, is_dynamic)
@@ -295,6 +299,12 @@ class Program:
         self.seconds = 0.0  # spent compiling or loading it
         self._used = 0.0  # when it last ran (`release_unused` drops the least recently used)
         self._computations = 0  # the executable's HLO computations (`_map_count`'s estimate)
+        self._quick = None  # the unoptimised executable, run until `_compiled` is ready
+        self._quick_planned = False  # `compile_quick` is queued: calls wait for it, not for `compile`
+        self._quick_done = threading.Event()
+        self._quick_lock = threading.Lock()
+        self._lowered = None  # the quick compile's lowering, which the optimised compile reuses
+        self.quick_seconds = 0.0  # spent compiling the unoptimised executable
 
     @functools.cached_property
     def key(self) -> str:
@@ -335,7 +345,8 @@ class Program:
                 compiled = self._load(path) if path is not None and path.exists() else None
                 loaded = compiled is not None
                 if compiled is not None:
-                    self._compiled, self.source = compiled, "cache"
+                    self._compiled, self.source, self._quick = compiled, "cache", None
+                    self._quick_done.set()
                     self._computations = _computations(compiled)
                     self.seconds = time.perf_counter() - t0
                     self._used = time.monotonic()
@@ -355,18 +366,37 @@ class Program:
             if self._compiled is None:
                 t0 = time.perf_counter()
                 with _GUARD.compiling(), _without_jax_cache():
-                    compiled = jax.jit(self._flat).lower(*self._avals).compile()
+                    lowered, self._lowered = self._lowered or jax.jit(self._flat).lower(*self._avals), None
+                    compiled = lowered.compile()
                 path = self._path()
                 if path is not None:
                     with _UNSTORED_LOCK:
                         _UNSTORED.append((path, compiled))
-                self._compiled, self.source = compiled, "compiled"
+                self._compiled, self.source, self._quick = compiled, "compiled", None
+                self._quick_done.set()
                 self._computations = _computations(compiled)
                 self.seconds = time.perf_counter() - t0
                 self._used = time.monotonic()
         store_compiled()
         release_unused(keep=self)
         return self
+
+    def compile_quick(self) -> None:
+        """Make the unoptimised executable (`QUICK_OPTIONS`) that calls run until this program's
+        own is ready, unless that one is ready already. It is not stored on disk: a machine
+        compiles it once, on its first landing, and loads the optimised one ever after."""
+        try:
+            with self._quick_lock:
+                if self._compiled is None and self._quick is None:
+                    t0 = time.perf_counter()
+                    with _GUARD.compiling(), _without_jax_cache():
+                        lowered = jax.jit(self._flat).lower(*self._avals)
+                        quick = lowered.compile(QUICK_OPTIONS)
+                    if self._compiled is None:
+                        self._quick, self._lowered = quick, lowered
+                    self.quick_seconds = time.perf_counter() - t0
+        finally:  # a failed compile leaves the calls to `compile` (and to its error)
+            self._quick_done.set()
 
     def _load(self, path: Path):
         from jax.experimental import serialize_executable
@@ -386,8 +416,14 @@ class Program:
                        f"{error}); compiling it again")
             return None
 
-    def _ready(self):
-        """The executable, made if need be (it may have been released since: `release_unused`)."""
+    def _ready(self, quick: bool = False):
+        """The executable, made if need be (it may have been released since: `release_unused`);
+        with `quick`, the unoptimised one while it is queued or there and this one is not ready."""
+        if quick and self._quick_planned and self._compiled is None:
+            self._quick_done.wait()
+            quick = self._quick
+            if self._compiled is None and quick is not None:
+                return quick
         while True:
             self.compile()
             compiled = self._compiled
@@ -395,8 +431,10 @@ class Program:
                 self._used = time.monotonic()
                 return compiled
 
-    def __call__(self, *args):
-        compiled = self._ready()
+    def __call__(self, *args, quick: bool = True):
+        """Run the program on `args`; with `quick`, its unoptimised executable where that alone
+        is planned or ready (`compile_quick`), else wait for its own."""
+        compiled = self._ready(quick)
         inputs = self._inputs(args)
         try:
             out = self._run(compiled, inputs)
@@ -410,7 +448,7 @@ class Program:
             with self._lock:
                 self._compiled = None
                 self._path().unlink(missing_ok=True)
-            out = self._run(self._ready(), inputs)
+            out = self._run(self._ready(quick), inputs)
         return self._result(tuple(out))
 
     def _run(self, compiled, inputs):
@@ -585,20 +623,25 @@ _REGISTRY_LOCK = threading.Lock()
 
 def programs_made() -> list[dict]:
     """This process's programs: name, where each came from ("compiled", "cache", or None
-    where not made yet) and the seconds it took (what the benchmarks report)."""
+    where not made yet), the seconds it took, and those of its unoptimised executable (0.0
+    where none was compiled: `Program.quick`) (what the benchmarks report)."""
     with _REGISTRY_LOCK:
-        return [{"name": p.name, "source": p.source, "seconds": p.seconds} for p in _PROGRAMS.values()]
+        return [{"name": p.name, "source": p.source, "seconds": p.seconds, "quick_seconds": p.quick_seconds}
+                for p in _PROGRAMS.values()]
 
 
-def program(name: str, fn: Callable, args: tuple, result: Callable = tuple, cache: Path | None | str = "default"):
+def program(name: str, fn: Callable, args: tuple, result: Callable = tuple, cache: Path | None | str = "default",
+            quick: bool = False):
     """Return this process's `Program` for (name, the static part and shapes of args): the
     one made earlier with the same key, or a new one (not compiled yet)."""
-    new = Program(name, fn, args, result, cache)
+    new = Program(name, fn, args, result, cache, quick)
     with _REGISTRY_LOCK:
         return _PROGRAMS.setdefault(new.key, new)
 
 
-_QUEUE: "queue.Queue[tuple[Program, bool]]" = queue.Queue()  # (program, compile it at low priority)
+# (program, "now", "quick", "ahead-quick" or "ahead"): "quick" ones by `Program.compile_quick`,
+# "ahead" ones at a lower priority.
+_QUEUE: "queue.Queue[tuple[Program, str]]" = queue.Queue()
 _STARTED: set = set()
 _WORKERS: list = []
 #: Threads that compile in the background. One: the programs every call needs come first in
@@ -629,18 +672,26 @@ def _lower_priority() -> None:
 BACKGROUND_NICE = 10
 
 
+#: The compile options of a `Program.quick` program's first executable. XLA's compile of front
+#: (8 rows) took 11.8 s against 26.8 s, and the executable ran 3.4x slower (optimisation level 0
+#: alone: 19.6 s and 2.8x; docs/history.md 23, `experiments/studies/compile_stage.py`).
+QUICK_OPTIONS = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+
+
 def _compile_forever():
     lowered = False
     while True:
-        prog, ahead = _QUEUE.get()
-        if ahead and not lowered:
+        prog, kind = _QUEUE.get()
+        if kind.startswith("ahead") and not lowered:
             _lower_priority()
             lowered = True
         with _REGISTRY_LOCK:
             _BUSY[0] += 1
             _QUEUE_IDLE.clear()
         try:
-            if prog._compiled is None:
+            if kind.endswith("quick"):
+                prog.compile_quick()
+            elif prog._compiled is None:
                 prog.compile()
         except Exception:  # noqa: BLE001 - the caller that needs it compiles it again and sees the error
             pass
@@ -673,24 +724,38 @@ def wait_for_background_compiles() -> None:
         time.sleep(0.05)
 
 
-def compile_in_background(programs, ahead=()) -> None:
+def compile_in_background(programs, ahead=(), quick: bool = True) -> None:
     """Make every one of `programs`, then of `ahead`, ready: `programs` the disk cache holds
     are loaded here, `ahead` (programs a call may need later) that it holds are loaded when a
     call first needs one (a first landing need not wait for them), and the others are
     compiled, in order, in daemon threads, `ahead` at a lower CPU priority, so that the calls
     running meanwhile keep the cores. A later call that needs one waits only for what is left
     of its compilation (`Program.compile` holds a lock), and one that needs none does not wait
-    at all."""
-    order = [(prog, False) for prog in programs] + [(prog, True) for prog in ahead]
+    at all.
+
+    With `quick`, a `Program.quick` one is compiled unoptimised in its place
+    (`Program.compile_quick`), and calls run that until its own executable is ready. The own
+    executables are compiled after every unoptimised one, in order, at the lower priority,
+    before the rest of `ahead`. So every stage can soon run, the stages that calls run most
+    soon run fast, and the rarely needed stages come last."""
     # Only programs not handed to the queue before are loaded here: `load` takes the program's
     # lock, which a background compile holds, so loading one being compiled would make every
     # later call wait for that compile, needed or not (a single state waited 28 s on `full`).
     with _REGISTRY_LOCK:
-        fresh = [(prog, a) for prog, a in order if prog.key not in _STARTED and prog._compiled is None]
-        _STARTED.update(prog.key for prog, _ in fresh)
-    fresh = [(prog, a) for prog, a in fresh if not (prog.cached() if a else prog.load())]
+        now = [p for p in programs if p.key not in _STARTED and p._compiled is None]
+        later = [p for p in ahead if p.key not in _STARTED and p._compiled is None and p not in now]
+        _STARTED.update(p.key for p in now + later)
+    now = [p for p in now if not p.load()]
+    later = [p for p in later if not p.cached()]
+    first = [p for p in now + later if p.quick and quick]
+    items = [(p, "quick" if p in first else "now") for p in now]
+    items += [(p, "ahead-quick") for p in later if p in first]
+    items += [(p, "ahead") for p in first]
+    items += [(p, "ahead") for p in later if p not in first]
     with _REGISTRY_LOCK:
-        for item in fresh:
+        for prog in first:
+            prog._quick_planned = True
+        for item in items:
             _QUEUE.put(item)
         if not _WORKERS:
             atexit.register(_finish_compiles)

@@ -76,13 +76,22 @@ def _pad_candidates_np(c: Candidates) -> Candidates:
     return eqx.tree_at(lambda c: (c.tau, c.y, c.f), c, (rep(c.tau), rep(c.y), rep(c.f)))
 
 
+#: The most rows of a call that runs the fast path's unoptimised executables where they alone
+#: are ready (`Program.quick`, a fresh machine's first minute): they run 3.4x slower, so a
+#: longer call is better off waiting the 30 s or so of the optimised compiles (docs/history.md 23).
+QUICK_ROWS = 64
+
+
 class Stages:
     """The compiled programs of one configuration (`LandingPipeline`, `Execution`, dtype),
     behind the calls the cascade makes: `warm(x0, turn, budget)` and `full(x0)` return
-    `Extremals` of `execution.rows` (`fallback_rows`) rows; `conclude(x0, e)` the solution."""
+    `Extremals` of `execution.rows` (`fallback_rows`) rows; `conclude(x0, e)` the solution.
+    With `quick`, the calls run the unoptimised executables where those alone are ready, and
+    `start` plans them (`Program.quick`)."""
 
-    def __init__(self, pipeline: LandingPipeline, execution: Execution, dtype):
+    def __init__(self, pipeline: LandingPipeline, execution: Execution, dtype, quick: bool = False):
         self.pipeline = pipeline
+        self.quick = quick
         # What the programs do not read stays out of their identity, so that one compiled
         # program serves every value of it: the cheapest-extremal check (the host's cascade
         # reads it), and, but for `conclude`, the returned samples (a user's most common change).
@@ -109,31 +118,37 @@ class Stages:
                         turn=shape(rows), error=shape(rows), iterations=idx, homotopy_steps=idx, candidate=idx,
                         fast=shape(rows, dt=bool))
         mesh, cache = execution.mesh, execution.cache
-        make = lambda name, fn, args, result, p=self.search: program(name, _shard(fn, mesh), (p,) + args, result,
-                                                                      cache)
+        make = lambda name, fn, args, result, p=self.search, quick=False: program(
+            name, _shard(fn, mesh), (p,) + args, result, cache, quick)
         self.programs = {}
         if pipeline.warm.library is not None:
             # What the cheapest-extremal check reads of each row: one compiled program, kept in
             # the cache like the stages (run eagerly, its operations compiled one by one took
             # 2.5 s and 1.6 s in each new process, more than loading every stage).
             self.programs["screen"] = make("screen", lambda p, x: _screen(p, x), (x0,), tuple)
+            # The fast path's programs are `quick`: on a fresh machine they are first compiled
+            # unoptimised, so that the first landing and the states after it need not wait for
+            # XLA's optimised compiles (front's alone took 27 s; docs/history.md 23).
             self.programs["front"] = make("front", lambda p, x, t, b, o: p.front(x, t, b, o),
-                                          (x0, idx, idx, shape(rows, 13)), fields_of(Candidates))
-            self.programs["assess"] = make("assess", lambda p, c: p.assess(c), (cand(m),), fields_of(Extremals))
+                                          (x0, idx, idx, shape(rows, 13)), fields_of(Candidates), quick=True)
+            self.programs["assess"] = make("assess", lambda p, c: p.assess(c), (cand(m),), fields_of(Extremals),
+                                           quick=True)
         self.programs["conclude"] = make("conclude", lambda p, x, e: p.conclude(x, e), (x0, ext),
-                                         fields_of(LandingSolution), self.concluding)
+                                         fields_of(LandingSolution), self.concluding, quick=True)
         if pipeline.warm.library is not None:
-            self.programs["refine"] = make("refine", lambda p, c: p.refine(c), (cand(n_nodes),), fields_of(Candidates))
+            self.programs["refine"] = make("refine", lambda p, c: p.refine(c), (cand(n_nodes),), fields_of(Candidates),
+                                           quick=True)
         self.programs["full"] = make("full", lambda p, x: p.full(x), (shape(fallback, 12),), fields_of(Extremals))
         self.full_budget = pipeline.warm.march.full_budget(pipeline.warm.attempts)
 
     def start(self):
         """Compile (or load) every program in the background: those every call needs first,
         then, at a lower priority, the finer-mesh stage and (behind the fast path) the full
-        pipeline."""
+        pipeline; where the disk cache lacks them, the fast path's unoptimised first, and
+        optimised after it, front first, where `quick` (`Program.quick`, `compile_in_background`)."""
         later = ("refine", "full") if self.pipeline.warm.library is not None else ()
         compile_in_background([p for k, p in self.programs.items() if k not in later],
-                              [p for k, p in self.programs.items() if k in later])
+                              [p for k, p in self.programs.items() if k in later], quick=self.quick)
 
     def screen(self, x0) -> dict:
         """The t_f network's prediction and the library's `far_ratio` of x0 (the rows of one
@@ -147,18 +162,18 @@ class Stages:
         (`LandingPipeline.front`; None: none)."""
         if own is None:
             own = np.full((x0.shape[0], 13), np.nan, x0.dtype)
-        c = self.programs["front"](self.search, x0, turn, budget, own)
+        c = self.programs["front"](self.search, x0, turn, budget, own, quick=self.quick)
         if self.pipeline.warm.refine_fraction > 0 and np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET):
-            c = self.programs["refine"](self.search, c)
+            c = self.programs["refine"](self.search, c, quick=self.quick)
         else:  # the same result as `refine` where no row needs it, without its program
             c = _pad_candidates_np(c)
-        return self.programs["assess"](self.search, c)
+        return self.programs["assess"](self.search, c, quick=self.quick)
 
     def full(self, x0) -> Extremals:
         return self.programs["full"](self.search, x0)
 
     def conclude(self, x0, e) -> LandingSolution:
-        return self.programs["conclude"](self.concluding, x0, e)
+        return self.programs["conclude"](self.concluding, x0, e, quick=self.quick)
 
 
 def _resolve(problem, warm_start, execution, library):
@@ -240,9 +255,9 @@ def solve(x0: ArrayLike, problem: LandingProblem | None = None, warm_start: Warm
     x0 = _validated_x0(x0)
     problem, warm, execution = _resolve(problem, warm_start, execution, library)
     pipeline = LandingPipeline(problem, warm, execution.linear_solver, execution.compaction)
-    stages = Stages(pipeline, execution, x0.dtype)
-    stages.start()
     batch = x0.shape[0]
+    stages = Stages(pipeline, execution, x0.dtype, quick=batch <= QUICK_ROWS)
+    stages.start()
     size = execution.rows * execution.devices
     padded = -(-batch // size) * size
     leaves = jax.tree.leaves(eqx.filter((x0, problem), is_dynamic))
@@ -271,7 +286,8 @@ def _extremals_traced(stages: Stages, problem: LandingProblem, execution: Execut
 
     def host(x0_concrete, dynamic_concrete):
         this = eqx.combine(dynamic_concrete, static)
-        this_stages = Stages(eqx.tree_at(lambda p: p.problem, stages.pipeline, this), execution, x0_concrete.dtype)
+        this_stages = Stages(eqx.tree_at(lambda p: p.problem, stages.pipeline, this), execution, x0_concrete.dtype,
+                             stages.quick)
         e = _extremals_host(this_stages, execution, np.asarray(x0_concrete))
         return {k: np.asarray(e[k], out_shapes[k].dtype) for k in shapes}
 
