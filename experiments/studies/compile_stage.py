@@ -5,7 +5,7 @@ compile only: where its compile time goes (issue 27).
     python experiments/studies/compile_stage.py front --rows 32            # programs of 32 rows
     python experiments/studies/compile_stage.py front --options '{"xla_backend_optimization_level": 0}'
     python experiments/studies/compile_stage.py front --options '{}' \
-        --options '{"xla_backend_optimization_level": 1}' --repeats 3
+        --options '{"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": false}'
 
 Prints one JSON line: the seconds of tracing and lowering, and of XLA's compile; the size of the
 lowered program (characters, `while` loops, and the call sites of the staircase kernels: one
@@ -14,9 +14,10 @@ compiled program on 64 S0 states of this study's own seed (in programs of `--row
 how many of the last program's rows it solved (the same for every option where the options
 change no answer). Nothing is read from or written to the cache folder.
 
-With several `--options` and `--repeats N`, the stage is lowered once and compiled N times with
-each set of options in turn (A, B, A, B, ...), one JSON line per compile: consecutive processes
-of one compile move by more than 1.2x on this machine, so options are compared side by side.
+With several `--options`, the stage is lowered once and compiled with each set in turn, one
+JSON line per compile: consecutive processes of one compile move by more than 1.2x on this
+machine, so options are compared side by side. (Each set once: JAX keeps a compiled executable
+in memory by its program and options, so compiling the same set again in a process costs nothing.)
 """
 
 import argparse
@@ -44,7 +45,6 @@ def main(argv=None):
     parser.add_argument("--rows", type=int, help="rows per program (default: the shipped execution's)")
     parser.add_argument("--options", action="append", help="XLA compile options as JSON (this compile only); "
                         "several: compiled in turn")
-    parser.add_argument("--repeats", type=int, default=1, help="rounds of compiling every set of options")
     parser.add_argument("--seed", type=int, default=4001)
     args = parser.parse_args(argv)
     variants = [json.loads(text) for text in (args.options or ["{}"])]
@@ -62,17 +62,16 @@ def main(argv=None):
     text = lowered.as_text()
     lower_s = round(time.perf_counter() - t0, 2)
     calls = collections.Counter(re.findall(r"custom_call @(\w+)\(", text))
-    for round_ in range(args.repeats):
-        for options in variants:
-            t1 = time.perf_counter()
-            compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
-            t2 = time.perf_counter()
-            out = {"stage": args.stage, "rows": execution.rows, "options": options, "round": round_,
-                   "lower_s": lower_s, "compile_s": round(t2 - t1, 2), "lowered_chars": len(text),
-                   "while_loops": text.count("stablehlo.while"), "kernel_calls": dict(calls)}
-            if args.stage == "front":
-                out.update(_run_front(prog, compiled, stages, execution.rows, args.seed))
-            print(json.dumps(out), flush=True)
+    for options in variants:
+        t1 = time.perf_counter()
+        compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
+        t2 = time.perf_counter()
+        out = {"stage": args.stage, "rows": execution.rows, "options": options, "lower_s": lower_s,
+               "compile_s": round(t2 - t1, 2), "lowered_chars": len(text),
+               "while_loops": text.count("stablehlo.while"), "kernel_calls": dict(calls)}
+        if args.stage == "front":
+            out.update(_run_front(prog, compiled, stages, execution.rows, args.seed))
+        print(json.dumps(out), flush=True)
     return 0
 
 

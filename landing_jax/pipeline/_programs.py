@@ -735,9 +735,9 @@ def compile_in_background(programs, ahead=(), quick: bool = True) -> None:
 
     With `quick`, a `Program.quick` one is compiled unoptimised in its place
     (`Program.compile_quick`), and calls run that until its own executable is ready. The own
-    executables are compiled after every unoptimised one, in order, at the lower priority,
-    before the rest of `ahead`. So every stage can soon run, the stages that calls run most
-    soon run fast, and the rarely needed stages come last."""
+    executables are compiled after every unoptimised one, at the lower priority, in the order
+    of `programs` then `ahead`, each at its place among the rest of `ahead`. So every stage can
+    soon run, and the order says which becomes fast, or stops making calls wait, first."""
     # Only programs not handed to the queue before are loaded here: `load` takes the program's
     # lock, which a background compile holds, so loading one being compiled would make every
     # later call wait for that compile, needed or not (a single state waited 28 s on `full`).
@@ -750,8 +750,7 @@ def compile_in_background(programs, ahead=(), quick: bool = True) -> None:
     first = [p for p in now + later if p.quick and quick]
     items = [(p, "quick" if p in first else "now") for p in now]
     items += [(p, "ahead-quick") for p in later if p in first]
-    items += [(p, "ahead") for p in first]
-    items += [(p, "ahead") for p in later if p not in first]
+    items += [(p, "ahead") for p in now + later if p in first or p in later]
     with _REGISTRY_LOCK:
         for prog in first:
             prog._quick_planned = True
