@@ -303,7 +303,6 @@ class Program:
         self._quick_planned = False  # `compile_quick` is queued: calls wait for it, not for `compile`
         self._quick_done = threading.Event()
         self._quick_lock = threading.Lock()
-        self._lowered = None  # the quick compile's lowering, which the optimised compile reuses
         self.quick_seconds = 0.0  # spent compiling the unoptimised executable
 
     @functools.cached_property
@@ -366,8 +365,7 @@ class Program:
             if self._compiled is None:
                 t0 = time.perf_counter()
                 with _GUARD.compiling(), _without_jax_cache():
-                    lowered, self._lowered = self._lowered or jax.jit(self._flat).lower(*self._avals), None
-                    compiled = lowered.compile()
+                    compiled = jax.jit(self._flat).lower(*self._avals).compile()
                 path = self._path()
                 if path is not None:
                     with _UNSTORED_LOCK:
@@ -384,16 +382,17 @@ class Program:
     def compile_quick(self) -> None:
         """Make the unoptimised executable (`QUICK_OPTIONS`) that calls run until this program's
         own is ready, unless that one is ready already. It is not stored on disk: a machine
-        compiles it once, on its first landing, and loads the optimised one ever after."""
+        compiles it once, on its first landing, and loads the optimised one ever after. (The own
+        compile lowers the stage again: an executable compiled from this compile's lowering
+        once failed to serialize, "`LessThan` is not serializable", docs/history.md 23.)"""
         try:
             with self._quick_lock:
                 if self._compiled is None and self._quick is None:
                     t0 = time.perf_counter()
                     with _GUARD.compiling(), _without_jax_cache():
-                        lowered = jax.jit(self._flat).lower(*self._avals)
-                        quick = lowered.compile(QUICK_OPTIONS)
+                        quick = jax.jit(self._flat).lower(*self._avals).compile(QUICK_OPTIONS)
                     if self._compiled is None:
-                        self._quick, self._lowered = quick, lowered
+                        self._quick = quick
                     self.quick_seconds = time.perf_counter() - t0
         finally:  # a failed compile leaves the calls to `compile` (and to its error)
             self._quick_done.set()
@@ -673,7 +672,7 @@ BACKGROUND_NICE = 10
 
 
 #: The compile options of a `Program.quick` program's first executable. XLA's compile of front
-#: (8 rows) took 11.8 s against 26.8 s, and the executable ran 3.4x slower (optimisation level 0
+#: (8 rows) took 11.8 s against 26.8 s, and the executable ran 3.2x slower (optimisation level 0
 #: alone: 19.6 s and 2.8x; docs/history.md 23, `experiments/studies/compile_stage.py`).
 QUICK_OPTIONS = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
 

@@ -77,7 +77,7 @@ def _pad_candidates_np(c: Candidates) -> Candidates:
 
 
 #: The most rows of a call that runs the fast path's unoptimised executables where they alone
-#: are ready (`Program.quick`, a fresh machine's first minute): they run 3.4x slower, so a
+#: are ready (`Program.quick`, a fresh machine's first minute): they run 3.2x slower, so a
 #: longer call is better off waiting the 30 s or so of the optimised compiles (docs/history.md 23).
 QUICK_ROWS = 64
 
