@@ -143,12 +143,13 @@ class Stages:
 
     def start(self):
         """Compile (or load) every program in the background: those every call needs first,
-        then, at a lower priority, (behind the fast path) the full pipeline and the finer-mesh
-        stage. Where `quick` and the disk cache lacks them, the fast path's programs are first
-        compiled unoptimised, and then optimised in that order: front (most of a call's time),
-        assess and conclude, the full pipeline (which has no unoptimised form, so a call that
-        needs it waits), and the finer-mesh stage (`Program.quick`, `compile_in_background`)."""
-        later = ("full", "refine") if self.pipeline.warm.library is not None else ()
+        then, at a lower priority, the finer-mesh stage and (behind the fast path) the full
+        pipeline. Where `quick` and the disk cache lacks them, the fast path's programs are
+        first compiled unoptimised, and then optimised in that order: front (most of a call's
+        time), assess, conclude and refine, and then the full pipeline, which has no
+        unoptimised form, so a call that needs it waits for it (`Program.quick`,
+        `compile_in_background`)."""
+        later = ("refine", "full") if self.pipeline.warm.library is not None else ()
         compile_in_background([p for k, p in self.programs.items() if k not in later],
                               [self.programs[k] for k in later], quick=self.quick)
 
