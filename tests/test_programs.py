@@ -380,43 +380,51 @@ def test_a_load_waits_while_a_program_runs():
     assert events == ["run ends", "load"]
 
 
-def test_a_store_is_put_off_while_a_compile_runs_and_made_when_the_last_one_ends(tmp_path):
-    # Serializing an executable beside other work crashed jaxlib in the suite: a store never
-    # runs beside a compile, and never waits for one either.
-    from landing_jax.pipeline._programs import _GUARD, store_compiled
+def test_a_program_is_stored_before_it_first_runs_even_beside_another_compile(tmp_path):
+    # XLA's CPU sort keeps the comparator it looks up at its first run, and an executable that
+    # has run one no longer serializes; a store put off until no compile ran lost entries so.
+    from landing_jax.pipeline._programs import _GUARD
 
-    other_compile, release, done = threading.Event(), threading.Event(), threading.Event()
+    other_compile, release = threading.Event(), threading.Event()
 
     def compiling_elsewhere():
         with _GUARD.compiling():
             other_compile.set()
             release.wait(60)
-        done.set()
 
     thread = threading.Thread(target=compiling_elsewhere)
     thread.start()
-    assert other_compile.wait(10)
-    prog = _program(tmp_path, name="deferred")
-    (out,) = prog(Scale(3.0), np.arange(5.0))  # compiled and run while the other compile goes on
-    np.testing.assert_array_equal(out, 3.0 * np.arange(5.0) ** 2)
-    assert prog.source == "compiled" and not prog.cached()
-    release.set()
-    assert done.wait(10)
-    thread.join(10)
-    store_compiled()  # what the compile that ends last does
-    assert prog.cached()
+    try:
+        assert other_compile.wait(10)
+        prog = Program(f"sorts-{os.getpid()}-{id(tmp_path)}", lambda m, x: (jnp.sort(m.factor * x),),
+                       (Scale(3.0), np.zeros(5)), cache=tmp_path)
+        (out,) = prog(Scale(-1.0), np.arange(5.0))  # compiled and run while the other compile goes on
+        np.testing.assert_array_equal(out, -np.arange(5.0)[::-1])
+        assert prog.source == "compiled" and prog.cached()
+    finally:
+        release.set()
+        thread.join(10)
+    again = Program(prog.name, lambda m, x: (jnp.sort(m.factor * x),), (Scale(3.0), np.zeros(5)), cache=tmp_path)
+    (out,) = again(Scale(2.0), np.arange(5.0))
+    assert again.source == "cache"
+    np.testing.assert_array_equal(out, 2.0 * np.arange(5.0))
 
 
-def test_the_guard_lets_a_store_in_only_without_compiles_and_runs():
+def test_the_guard_keeps_a_store_from_runs_but_not_from_compiles():
     from landing_jax.pipeline._programs import _XlaGuard
 
     guard = _XlaGuard()
-    with guard.compiling(), guard.storing() as alone:
-        assert not alone
+    with guard.compiling(), guard.storing():  # a store beside a compile
+        pass
     with guard.running(), guard.compiling():  # a background compile beside a call's runs
         pass
-    with guard.storing() as alone:
-        assert alone
+    stored = threading.Event()
+    with guard.running():
+        thread = threading.Thread(target=lambda: (guard.storing().__enter__(), stored.set()))
+        thread.start()
+        assert not stored.wait(0.5)  # the store waits for the run
+    assert stored.wait(10)
+    thread.join(10)
 
 
 def _twice(x):

@@ -192,17 +192,17 @@ def _register_handlers() -> None:
 class _XlaGuard:
     """What jaxlib (0.10) cannot do at once in one process, kept apart (a condition variable).
 
-    Deserializing an executable while another runs crashes it. Keeping a serialization apart
-    from compiles too was built for the suite's segfaults, whose cause turned out to be the
-    memory-map limit (`release_unused`, docs/history.md 20.6), not threads; it is kept as a
-    cheap precaution, not as a measured need. So:
+    Deserializing an executable while another runs crashes it, and a serialization is kept
+    apart from runs and loads in the same way, as a cheap precaution. (Serializations were also
+    kept apart from compiles, for the suite's segfaults, whose cause turned out to be the
+    memory-map limit, `release_unused`, docs/history.md 20.6. That put a store off until no
+    compile ran, and an executable that ran meanwhile could no longer be serialized: `_store`.)
+    So:
     - runs go on at once, and beside compiles (a background compile beside a call's runs is
       the design);
-    - a load holds the guard alone among runs, loads and stores, but goes on beside a compile
-      (a call must not wait a minute for a program it loads in a fraction of a second);
-    - a store (serialization) holds it alone, with no compile either; it is attempted only
-      when no compile is running (`storing` yields False otherwise, and the store waits for
-      the compile that ends last), so it never waits for a compile.
+    - a load or a store holds the guard alone among runs, loads and stores, but goes on beside
+      a compile (a call must not wait a minute for a program it loads in a fraction of a
+      second, nor a compile for another to store its program).
     A waiting load or store goes before new runs and compiles, so that busy threads cannot
     starve it."""
 
@@ -233,29 +233,25 @@ class _XlaGuard:
         return self._shared("_compiling")
 
     @contextlib.contextmanager
-    def _alone(self, also_compiles: bool):
+    def _alone(self):
         with self._cond:
-            if also_compiles and self._compiling:
-                yield False
-                return
             self._waiting += 1
-            while self._exclusive or self._running or (also_compiles and self._compiling):
+            while self._exclusive or self._running:
                 self._cond.wait()
             self._waiting -= 1
             self._exclusive = True
         try:
-            yield True
+            yield
         finally:
             with self._cond:
                 self._exclusive = False
                 self._cond.notify_all()
 
     def loading(self):
-        return self._alone(also_compiles=False)
+        return self._alone()
 
     def storing(self):
-        """Yields whether the guard is held (False, at once, while a compile runs)."""
-        return self._alone(also_compiles=True)
+        return self._alone()
 
 
 _GUARD = _XlaGuard()
@@ -367,15 +363,13 @@ class Program:
                 with _GUARD.compiling(), _without_jax_cache():
                     compiled = jax.jit(self._flat).lower(*self._avals).compile()
                 path = self._path()
-                if path is not None:
-                    with _UNSTORED_LOCK:
-                        _UNSTORED.append((path, compiled))
+                if path is not None:  # before it first runs: one that has run a sort does not serialize
+                    _store(path, compiled)
                 self._compiled, self.source, self._quick = compiled, "compiled", None
                 self._quick_done.set()
                 self._computations = _computations(compiled)
                 self.seconds = time.perf_counter() - t0
                 self._used = time.monotonic()
-        store_compiled()
         release_unused(keep=self)
         return self
 
@@ -562,41 +556,25 @@ def release_unused(keep: "Program | None" = None) -> int:
     return dropped
 
 
-#: Programs compiled and not yet written to the disk cache: (path, executable).
-_UNSTORED: list = []
-_UNSTORED_LOCK = threading.Lock()
-
-
-def store_compiled() -> None:
-    """Write the programs compiled so far into the disk cache, where no compile runs now
-    (serializing beside one can crash jaxlib, `_XlaGuard`); else the compile that ends last
-    writes them. Called at the end of every compile and at exit."""
+def _store(path: Path, compiled) -> None:
+    """Write `compiled` into the disk cache at `path`, before it first runs: XLA's CPU sort
+    keeps the comparator it looks up at its first run, and an executable that has run one no
+    longer serializes ("UNIMPLEMENTED: `LessThan` is not serializable"; a store put off until
+    no compile ran lost refine's and the full pipeline's entries so, docs/history.md 23)."""
     from jax.experimental import serialize_executable
 
-    with _GUARD.storing() as alone:
-        if not alone:
-            return
-        with _UNSTORED_LOCK:
-            items = list(_UNSTORED)
-            _UNSTORED.clear()
-        serialized = []
-        for path, compiled in items:
-            try:
-                serialized.append((path, serialize_executable.serialize(compiled)))
-            except Exception as error:  # noqa: BLE001 - a cache that cannot be written only costs time
-                _warn_once(f"landing_jax: could not store the compiled program {path.name} "
-                           f"({type(error).__name__}: {error})")
-    for path, (payload, in_tree, out_tree) in serialized:
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-            with open(tmp, "wb") as fh:
-                pickle.dump((_FORMAT, payload, in_tree, out_tree), fh)
-            os.replace(tmp, path)  # atomic: a reader sees the old entry, or the whole new one
-            prune(path.parent, cache_limit(), keep=path)
-        except Exception as error:  # noqa: BLE001
-            _warn_once(f"landing_jax: could not store the compiled program {path.name} "
-                       f"({type(error).__name__}: {error})")
+    try:
+        with _GUARD.storing():
+            payload, in_tree, out_tree = serialize_executable.serialize(compiled)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump((_FORMAT, payload, in_tree, out_tree), fh)
+        os.replace(tmp, path)  # atomic: a reader sees the old entry, or the whole new one
+        prune(path.parent, cache_limit(), keep=path)
+    except Exception as error:  # noqa: BLE001 - a cache that cannot be written only costs time
+        _warn_once(f"landing_jax: could not store the compiled program {path.name} "
+                   f"({type(error).__name__}: {error})")
 
 
 def fields_of(cls) -> Callable:
@@ -710,7 +688,6 @@ def _finish_compiles() -> None:
         except queue.Empty:
             break
     _QUEUE_IDLE.wait()
-    store_compiled()
 
 
 def wait_for_background_compiles() -> None:
