@@ -376,9 +376,7 @@ class Program:
     def compile_quick(self) -> None:
         """Make the unoptimised executable (`QUICK_OPTIONS`) that calls run until this program's
         own is ready, unless that one is ready already. It is not stored on disk: a machine
-        compiles it once, on its first landing, and loads the optimised one ever after. (The own
-        compile lowers the stage again: an executable compiled from this compile's lowering
-        once failed to serialize, "`LessThan` is not serializable", docs/history.md 23.)"""
+        compiles it once, on its first landing, and loads the optimised one ever after."""
         try:
             with self._quick_lock:
                 if self._compiled is None and self._quick is None:
