@@ -307,7 +307,7 @@ def test_a_program_needed_later_is_loaded_from_the_cache_when_first_called(tmp_p
 
 
 def test_a_quick_program_runs_unoptimised_until_its_own_is_ready(tmp_path, monkeypatch):
-    # A fresh machine's first landing runs front unoptimised (compiled in two thirds of the
+    # A fresh machine's first landing runs front unoptimised (compiled in less than half the
     # time) while front itself compiles in the background; only front itself is stored.
     name = f"quick-{os.getpid()}-{id(tmp_path)}"
     prog = program(name, _fn, (Scale(3.0), np.zeros(5)), cache=tmp_path, quick=True)
@@ -315,20 +315,21 @@ def test_a_quick_program_runs_unoptimised_until_its_own_is_ready(tmp_path, monke
     own_compile = prog.compile
     monkeypatch.setattr(prog, "compile", lambda: (release.wait(60), own_compile())[1])
     compile_in_background([prog], [prog])
+    waited, patient = [], None
     try:
         (out,) = prog(Scale(2.0), np.arange(5.0))
         np.testing.assert_array_equal(out, 2.0 * np.arange(5.0) ** 2)
         assert prog.source is None and prog.quick_seconds > 0.0  # the unoptimised one ran
         assert not list((tmp_path / "programs").glob(f"{name}-*.bin"))
         # A call that will not run it (a long batch: `Stages.quick`) waits for the program's own.
-        waited = []
         patient = threading.Thread(target=lambda: waited.append(prog(Scale(2.0), np.ones(5), quick=False)))
         patient.start()
         patient.join(0.5)
         assert not waited  # its own compile is held, so it cannot have returned
     finally:
         release.set()
-    patient.join(60)
+        if patient is not None:
+            patient.join(60)
     np.testing.assert_array_equal(waited[0][0], 2.0 * np.ones(5))
     wait_for_background_compiles()
     assert prog.source == "compiled" and prog._quick is None  # replaced, and let go
@@ -419,8 +420,13 @@ def test_the_guard_keeps_a_store_from_runs_but_not_from_compiles():
     with guard.running(), guard.compiling():  # a background compile beside a call's runs
         pass
     stored = threading.Event()
+
+    def store():
+        with guard.storing():
+            stored.set()
+
     with guard.running():
-        thread = threading.Thread(target=lambda: (guard.storing().__enter__(), stored.set()))
+        thread = threading.Thread(target=store)
         thread.start()
         assert not stored.wait(0.5)  # the store waits for the run
     assert stored.wait(10)

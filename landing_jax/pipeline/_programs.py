@@ -412,9 +412,9 @@ class Program:
         with `quick`, the unoptimised one while it is queued or there and this one is not ready."""
         if quick and self._quick_planned and self._compiled is None:
             self._quick_done.wait()
-            quick = self._quick
-            if self._compiled is None and quick is not None:
-                return quick
+            unoptimised = self._quick
+            if self._compiled is None and unoptimised is not None:
+                return unoptimised
         while True:
             self.compile()
             compiled = self._compiled
