@@ -242,6 +242,11 @@ class _MadeUpStages:
     def __init__(self):
         self.calls = []
 
+    def warm_rows(self, x0, turn, budget, own, workers):
+        from landing_jax.pipeline._cascade import run_chunks
+
+        return run_chunks(self.warm, x0, self.rows, workers, turn, budget, own)
+
     def warm(self, x0, turn, budget, own=None):
         import types
 
@@ -417,8 +422,7 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
     stages = Stages(pipeline, execution, jnp.float64)
     rows, n = execution.rows, PROBLEM.n_nodes
     x0 = np.concatenate([states, np.full((rows - len(states), 12), np.nan)])
-    front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
-                                     np.full(rows, stages.full_budget, np.int32), np.full((rows, 13), np.nan))
+    front = stages.front(x0, np.zeros(rows, np.int32), np.full(rows, stages.full_budget, np.int32))
     assert front.tau.shape[1] == n
     # Row 0 as if its error estimate were above tol: the finer solve re-solves it.
     front = dataclasses.replace(front, status=front.status.at[0].set(Status.TOLERANCE_NOT_MET))
@@ -432,23 +436,24 @@ def test_the_finer_solve_stage_changes_only_the_rows_that_need_it(states):
 
 
 def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds(states):
-    # `refine` re-solves a fixed share of its rows at a time (4 of 32); with more rows in need
-    # it goes on with the rest, so that a row's answer does not depend on its batch. Rows 5
-    # and 6 come after five others in need: they are refined in the second sub-batch, and
-    # exactly as where they are the only rows in need.
+    # `refine` re-solves a share of its rows at a time (`refine_fraction`: 2 of 8 here; the
+    # shipped 1.0 solves all of them at once); with more rows in need it goes on with the rest,
+    # so that a row's answer does not depend on its batch. Rows 5 and 6 come after five others
+    # in need: they are refined in later sub-batches, and exactly as where they are the only
+    # rows in need.
     from landing_jax.pipeline import default_execution, default_warm_start
     from landing_jax.pipeline._solve import Stages
     from landing_jax.pipeline._stages import LandingPipeline
 
     execution = default_execution()
-    pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
+    warm = dataclasses.replace(default_warm_start(), refine_fraction=0.25)
+    pipeline = LandingPipeline(PROBLEM, warm, execution.linear_solver, execution.compaction)
     stages = Stages(pipeline, execution, jnp.float64)
     rows = execution.rows
     assert int(round(pipeline.warm.refine_fraction * rows)) < 7
     x0 = np.full((rows, 12), np.nan)
     x0[5:7] = states[:2]
-    front = stages.programs["front"](stages.search, x0, np.zeros(rows, np.int32),
-                                     np.full(rows, stages.full_budget, np.int32), np.full((rows, 13), np.nan))
+    front = stages.front(x0, np.zeros(rows, np.int32), np.full(rows, stages.full_budget, np.int32))
     assert np.all(np.asarray(front.status)[5:7] == Status.SUCCESS)
 
     def marked(which):
@@ -462,6 +467,44 @@ def test_every_row_that_needs_the_finer_solve_gets_it_whatever_its_program_holds
     for a, b in zip(jax.tree.leaves(crowded), jax.tree.leaves(alone)):
         if np.ndim(a) and np.shape(a)[0] == rows:
             np.testing.assert_array_equal(np.asarray(a)[5:7], np.asarray(b)[5:7])
+
+
+def test_rows_that_need_the_finer_solve_are_gathered_from_every_program_with_the_same_answers(states):
+    # `Stages.warm_rows` refines the rows that need it gathered from all of a batch's programs
+    # into full ones (`_refine_packed`): each marked row gets the answer its own program's
+    # `refine` gives it (to rounding: its solve shares a batch with other rows), every other
+    # row is left as `pad_candidates` leaves it, and each program gets its own rows back.
+    from landing_jax.pipeline import default_execution, default_warm_start
+    from landing_jax.pipeline._solve import Stages, _pad_candidates_np
+    from landing_jax.pipeline._stages import LandingPipeline
+
+    execution = default_execution()
+    pipeline = LandingPipeline(PROBLEM, default_warm_start(), execution.linear_solver, execution.compaction)
+    stages = Stages(pipeline, execution, jnp.float64)
+    rows = execution.rows
+    cands = []
+    for place, mark in ((0, [0]), (3, [3, 4])):  # two programs, the states in other rows
+        x0 = np.full((rows, 12), np.nan)
+        x0[place : place + 2] = states[:2]
+        c = jax.tree.map(np.asarray, stages.front(x0, np.zeros(rows, np.int32),
+                                                  np.full(rows, stages.full_budget, np.int32)))
+        assert np.all(c.status[place : place + 2] == Status.SUCCESS)
+        status = c.status.copy()
+        status[mark] = Status.TOLERANCE_NOT_MET
+        cands.append((dataclasses.replace(c, status=status), mark))
+    packed = stages._refine_packed([c for c, _ in cands], workers=2)
+    for (c, mark), got in zip(cands, packed):
+        own = stages.programs["refine"](stages.search, c)
+        padded = _pad_candidates_np(c)
+        others = np.setdiff1d(np.arange(rows), mark)
+        assert np.all(np.asarray(got.status)[mark] == Status.SUCCESS)
+        for a, b, p in zip(jax.tree.leaves(got), jax.tree.leaves(own), jax.tree.leaves(padded)):
+            a, b, p = np.asarray(a), np.asarray(b), np.asarray(p)
+            if a.shape[0] != rows:
+                continue
+            np.testing.assert_allclose(a[mark], b[mark], rtol=1e-10, atol=1e-12)
+            np.testing.assert_array_equal(a[others], p[others])
+        np.testing.assert_array_equal(np.asarray(got.x0), c.x0)
 
 
 def test_a_check_march_that_reaches_the_rows_own_extremal_is_not_solved_again(states):

@@ -15,6 +15,7 @@ import numpy as np
 from jaxtyping import Array, Float, Key
 
 from ..ocp._problem import AbstractOptimalControlProblem
+from ._trig import sincos
 
 #: The paper's initial set S0: x, y in [-10, 10], z in [5, 100], v in [-0.5, 0.5]^3,
 #: phi, theta in [-pi/4, pi/4], psi in [-pi, pi], w = 0. Rows: (low, high) per state component.
@@ -33,9 +34,9 @@ STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q",
 def rotation_earth_to_body(eta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
     """Return R(eta), the direction cosine matrix from Earth-fixed to body-fixed coordinates."""
     phi, theta, psi = eta
-    sph, cph = jnp.sin(phi), jnp.cos(phi)
-    sth, cth = jnp.sin(theta), jnp.cos(theta)
-    sps, cps = jnp.sin(psi), jnp.cos(psi)
+    sph, cph = sincos(phi)
+    sth, cth = sincos(theta)
+    sps, cps = sincos(psi)
     return jnp.array(
         [
             [cth * cps, cth * sps, -sth],
@@ -48,8 +49,9 @@ def rotation_earth_to_body(eta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
 def attitude_kinematics(eta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
     """Return K(eta) with eta' = K(eta) w_b."""
     phi, theta = eta[0], eta[1]
-    sph, cph = jnp.sin(phi), jnp.cos(phi)
-    tth, sec = jnp.tan(theta), 1.0 / jnp.cos(theta)
+    sph, cph = sincos(phi)
+    sth, cth = sincos(theta)
+    tth, sec = sth / cth, 1.0 / cth
     zero, one = jnp.zeros_like(phi), jnp.ones_like(phi)
     return jnp.array([[one, sph * tth, cph * tth], [zero, cph, -sph], [zero, sph * sec, cph * sec]])
 

@@ -176,11 +176,11 @@ def _ignore(part: str, **values) -> None:
 
 def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
               far_ratio: np.ndarray | None = None, record=_ignore) -> dict:
-    """The fast path's extremals of x0 (B, 12): `stages.warm(chunk, turn, budget)` on every row,
-    then the extra solves of the cheapest-extremal check in two rounds (`extra_solves`,
-    `second_round`; `stages.warm(chunk, turn, budget, own)`, `own` the (t_f, lambda(0)) of each
-    row's extremal for `ExtremalCheck.skip_known`), each row keeping the cheapest verified
-    extremal found.
+    """The fast path's extremals of x0 (B, 12): `stages.warm_rows(x0, turn, budget, own,
+    workers)` on every row (`own` NaN), then the extra solves of the cheapest-extremal check in
+    two rounds (`extra_solves`, `second_round`; `own` the (t_f, lambda(0)) of each row's
+    extremal for `ExtremalCheck.skip_known`), each row keeping the cheapest verified extremal
+    found.
 
     `record(part, **values)` is called after each part, for studies of where the time goes
     and what each solve buys (`experiments/studies/check_profile.py`): `"first"` with the
@@ -188,9 +188,9 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     `budget`, their extremals `other`, and `e` after the cheaper ones were kept; and
     `"second_round"` with the same of the second round (`again` for `other`). `e` is the
     cascade's own dict, updated in place by the next part: copy what must be kept."""
-    size, workers = stages.rows, execution.workers
+    warm = lambda x, turn, budget, own: stages.warm_rows(x, turn, budget, own, execution.workers)
     every = np.zeros(x0.shape[0], np.int32)
-    e = run_chunks(stages.warm, x0, size, workers, every, np.full(x0.shape[0], stages.full_budget, np.int32))
+    e = warm(x0, every, np.full(x0.shape[0], stages.full_budget, np.int32), np.full((x0.shape[0], 13), np.nan))
     record("first", e=e)
     if check is None:
         return e
@@ -202,7 +202,7 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     rows = np.concatenate([r for r, _ in extra])
     turn = np.concatenate([np.full(r.size, c, np.int32) for r, c in extra])
     budget = np.full(rows.size, check.trials, np.int32)
-    other = run_chunks(stages.warm, x0[rows], size, workers, turn, budget, _own(check, e, rows))
+    other = warm(x0[rows], turn, budget, _own(check, e, rows))
     tried = dict(zip(zip(rows.tolist(), turn.tolist()), np.isin(other["status"], DONE).tolist()))
     start, replaced = 0, []
     for r, _ in extra:  # one class at a time: a row may be solved again from several
@@ -211,7 +211,7 @@ def fast_path(stages, x0: np.ndarray, execution, check, tf_pred: np.ndarray,
     record("first_round", rows=rows, turn=turn, budget=budget, other=other, e=e)
     rows, turn, budget = second_round(check, e, np.unique(np.concatenate(replaced)), tried)
     if rows.size:
-        again = run_chunks(stages.warm, x0[rows], size, workers, turn, budget, _own(check, e, rows))
+        again = warm(x0[rows], turn, budget, _own(check, e, rows))
         for c in np.unique(turn):  # a row appears at most once per class
             mine = turn == c
             keep_cheaper(e, rows[mine], {k: v[mine] for k, v in again.items()})

@@ -204,6 +204,12 @@ class WarmStart(eqx.Module):
     - `mesh_refinements`: refinement rounds of the final solve on `LandingProblem.n_nodes`
       nodes (the rows still above tol get the twice finer mesh, on `refine_fraction` of
       the batch).
+    - `refine_fraction`: share of a program's rows solved at once on that finer mesh (0:
+      none; those paths fail). 1: the fast path gathers the rows that need it from every
+      program of a batch into full programs (`Stages.warm_rows`), so every row of a
+      program needs it, and one solve of all of them took 0.45x the time of each program
+      solving its own, one row at a time (docs/history.md 24). Each row is solved alone
+      either way: it changes no answer beyond rounding.
     - `check`: which rows are solved once more for a cheaper extremal (`ExtremalCheck`; None:
       none).
     """
@@ -216,7 +222,7 @@ class WarmStart(eqx.Module):
     adapt_mesh: bool = eqx.field(static=True, default=False)
     march: WarmMarch = WarmMarch(first_step=0.5)
     mesh_refinements: int = eqx.field(static=True, default=1)
-    refine_fraction: float = eqx.field(static=True, default=0.125)
+    refine_fraction: float = eqx.field(static=True, default=1.0)
     check: ExtremalCheck | None = ExtremalCheck()
 
     def __check_init__(self):

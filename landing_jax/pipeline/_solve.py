@@ -22,7 +22,7 @@ from jaxtyping import ArrayLike
 from .._batching import _validated_x0
 from .._concurrent import map_concurrently
 from .._status import Status
-from ._cascade import cascade
+from ._cascade import _concat, _take, cascade
 from ._config import Homotopy, LandingProblem, WarmStart
 from ._execution import Execution, default_execution, for_concurrency
 from ._programs import compile_in_background, fields_of, is_dynamic, program
@@ -159,18 +159,77 @@ class Stages:
         tf_pred, far_ratio = self.programs["screen"](self.search, x0)
         return {"tf_pred": np.asarray(tf_pred), "far_ratio": np.asarray(far_ratio)}
 
-    def warm(self, x0, turn, budget, own=None) -> Extremals:
-        """The fast path's `Extremals` of x0 from the library landings of class `turn`, each row
-        within its trial `budget`; `own`: (t_f, lambda(0)) of the extremal each row has already
-        (`LandingPipeline.front`; None: none)."""
+    def front(self, x0, turn, budget, own=None) -> Candidates:
+        """`LandingPipeline.front` of one program's rows (`own` None: NaN, none known)."""
         if own is None:
             own = np.full((x0.shape[0], 13), np.nan, x0.dtype)
-        c = self.programs["front"](self.search, x0, turn, budget, own, quick=self.quick)
-        if self.pipeline.warm.refine_fraction > 0 and np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET):
+        return self.programs["front"](self.search, x0, turn, budget, own, quick=self.quick)
+
+    def warm(self, x0, turn, budget, own=None) -> Extremals:
+        """The fast path's `Extremals` of x0 (one program's rows) from the library landings of
+        class `turn`, each row within its trial `budget`; `own`: (t_f, lambda(0)) of the
+        extremal each row has already (`LandingPipeline.front`; None: none)."""
+        c = self.front(x0, turn, budget, own)
+        if self._refines() and np.any(np.asarray(c.status) == Status.TOLERANCE_NOT_MET):
             c = self.programs["refine"](self.search, c, quick=self.quick)
         else:  # the same result as `refine` where no row needs it, without its program
             c = _pad_candidates_np(c)
         return self.programs["assess"](self.search, c, quick=self.quick)
+
+    def warm_rows(self, x0, turn, budget, own, workers: int) -> dict:
+        """`warm` of x0 (any number of rows) in programs of `rows` rows, `workers` at a time, as
+        one dict of NumPy arrays of the `Extremals` fields, rows in input order.
+
+        The finer-mesh solve (`refine`) runs on the rows that need it gathered from every
+        program into full ones (`_refine_packed`), not in each program that has one: on 256 S0
+        states, 70 rows in 29 of the 32 programs needed it (docs/history.md 24)."""
+        size, n = self.rows, x0.shape[0]
+        pad = -n % size
+        x0 = np.concatenate([x0, np.full((pad, 12), np.nan, x0.dtype)])
+        turn, budget = (np.concatenate([a, np.zeros(pad, a.dtype)]) for a in (turn, budget))
+        own = np.concatenate([own, np.full((pad, 13), np.nan, own.dtype)])
+        blocks = [slice(s, s + size) for s in range(0, n + pad, size)]
+        front = lambda b: jax.tree.map(np.asarray, self.front(x0[b], turn[b], budget[b], own[b]))
+        cands = map_concurrently(front, blocks, workers)
+        cands = self._refine_packed(cands, workers)
+        assess = lambda c: _take(self.programs["assess"](self.search, c, quick=self.quick), slice(0, size))
+        return {k: v[:n] for k, v in _concat(map_concurrently(assess, cands, workers)).items()}
+
+    def _refines(self) -> bool:
+        return self.pipeline.warm.refine_fraction > 0
+
+    def _refine_packed(self, cands: list, workers: int) -> list:
+        """`refine` of every program's `Candidates` in `cands` (NumPy), on the rows that need it
+        gathered into full programs: each row is refined alone in its own solve whatever its
+        program holds (`LandingPipeline._refine`), so the result is the same row for row."""
+        padded = [_pad_candidates_np(c) for c in cands]
+        if not self._refines():
+            return padded
+        whole = jax.tree.map(lambda *a: np.concatenate(a), *cands)
+        need = np.flatnonzero(whole.status == Status.TOLERANCE_NOT_MET)
+        if not need.size:
+            return padded
+        width, per = cands[0].status.shape[0], cands[0].x0.shape[0]  # candidate rows, x0 rows
+        candidate_fields = [f.name for f in dataclasses.fields(Candidates) if f.name not in ("x0", "in_status")]
+
+        def one(rows):
+            # Padding: copies of the first row marked verified, which `refine` leaves as they are.
+            full = np.concatenate([rows, np.full(width - rows.size, rows[0])])
+            part = {name: getattr(whole, name)[full] for name in candidate_fields}
+            part["status"][rows.size :] = Status.SUCCESS
+            # `refine` reads x0 for its dtype only: the march's x0 (x0's own where k = 1).
+            c = Candidates(x0=part["march_x0"][:per], in_status=np.zeros(per, np.int32), **part)
+            return jax.tree.map(lambda a: np.asarray(a)[: rows.size],
+                                self.programs["refine"](self.search, c, quick=self.quick))
+
+        groups = [need[i : i + width] for i in range(0, need.size, width)]
+        out = jax.tree.map(lambda *a: np.concatenate(a), *padded)
+        out = jax.tree.map(np.array, out)  # writable
+        for rows, refined in zip(groups, map_concurrently(one, groups, workers)):
+            for name in candidate_fields:
+                getattr(out, name)[rows] = getattr(refined, name)
+        return [jax.tree.map(lambda a: a[i * width : (i + 1) * width] if a.shape[0] == whole.status.shape[0]
+                             else a[i * per : (i + 1) * per], out) for i in range(len(cands))]
 
     def full(self, x0) -> Extremals:
         return self.programs["full"](self.search, x0)
