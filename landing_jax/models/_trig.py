@@ -64,7 +64,7 @@ def sincos(x: Float[Array, "*shape"]) -> tuple[Float[Array, "*shape"], Float[Arr
     k = jnp.round(x * _INVPIO2)
     # |x| <= pi/4 as it is (exact, and the sign of zero kept)
     r = jnp.where(k == 0.0, x, ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3)
-    s, c = _kernel_sin(r), _kernel_cos(r)
+    s, c = jnp.where(r == 0.0, r, _kernel_sin(r)), _kernel_cos(r)  # sin(-0) = -0
     quadrant = k - 4.0 * jnp.floor(0.25 * k)  # k mod 4, in 0 ... 3
     swap = (quadrant == 1.0) | (quadrant == 3.0)
     sin = jnp.where(swap, c, s)

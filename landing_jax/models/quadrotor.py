@@ -31,8 +31,15 @@ INITIAL_SET_BOUNDS = np.array(
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
 
 
-def rotation_earth_to_body(eta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
-    """Return R(eta), the direction cosine matrix from Earth-fixed to body-fixed coordinates."""
+#: How the model computes sin and cos (`Quadrotor.trig`): fdlibm's polynomials, which XLA
+#: vectorises (`_trig`), or `jnp.sin` and `jnp.cos`, which XLA's CPU backend computes by a libm
+#: call per element. The same dynamics to rounding.
+TRIG = {"polynomial": sincos, "libm": lambda x: (jnp.sin(x), jnp.cos(x))}
+
+
+def rotation_earth_to_body(eta: Float[Array, " 3"], sincos=sincos) -> Float[Array, "3 3"]:
+    """Return R(eta), the direction cosine matrix from Earth-fixed to body-fixed coordinates
+    (`sincos`: one of `TRIG`)."""
     phi, theta, psi = eta
     sph, cph = sincos(phi)
     sth, cth = sincos(theta)
@@ -46,8 +53,8 @@ def rotation_earth_to_body(eta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
     )
 
 
-def attitude_kinematics(eta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
-    """Return K(eta) with eta' = K(eta) w_b."""
+def attitude_kinematics(eta: Float[Array, " 3"], sincos=sincos) -> Float[Array, "3 3"]:
+    """Return K(eta) with eta' = K(eta) w_b (`sincos`: one of `TRIG`)."""
     phi, theta = eta[0], eta[1]
     sph, cph = sincos(phi)
     sth, cth = sincos(theta)
@@ -71,7 +78,8 @@ class Quadrotor(AbstractOptimalControlProblem):
     them. `arm_length` (l) and `torque_coefficient` (c) enter only the rotor map u = E F; the
     paper gives no values, so these defaults are typical of a 2 kg quadrotor (l = 0.2 m, and
     c = d / b = 3.232e-7 / 2.9842e-5 from the drag and thrust factors commonly quoted with the
-    paper's inertia values).
+    paper's inertia values). `trig` says how sin and cos are computed (`TRIG`): "polynomial"
+    (the default: 0.84x the time of "libm" at batch 256, docs/history.md 24) or "libm".
     """
 
     mass: Float[Array, ""]
@@ -83,6 +91,7 @@ class Quadrotor(AbstractOptimalControlProblem):
     n_control: int = eqx.field(static=True, default=4)
     n_terminal: int = eqx.field(static=True, default=11)
     control_affine_quadratic: bool = eqx.field(static=True, default=True)
+    trig: str = eqx.field(static=True, default="polynomial")
     linear_terminal_constraint: ClassVar[bool] = True  # g selects components of x
 
     def __init__(
@@ -92,12 +101,23 @@ class Quadrotor(AbstractOptimalControlProblem):
         gravity: float = 9.81,
         arm_length: float = 0.2,
         torque_coefficient: float = 3.232e-7 / 2.9842e-5,
+        trig: str = "polynomial",
     ):
+        if trig not in TRIG:
+            raise ValueError(f"Quadrotor.trig must be one of {sorted(TRIG)}, not {trig!r}")
+        self.trig = trig
         self.mass = jnp.asarray(mass, dtype=float)
         self.inertia = jnp.asarray(inertia, dtype=float)
         self.gravity = float(gravity)
         self.arm_length = float(arm_length)
         self.torque_coefficient = float(torque_coefficient)
+
+    def with_trig(self, trig: str) -> "Quadrotor":
+        """Return this model with sin and cos computed as `trig` says (`TRIG`), its arrays as
+        they are (dtype, tracers)."""
+        new = Quadrotor(gravity=self.gravity, arm_length=self.arm_length,
+                        torque_coefficient=self.torque_coefficient, trig=trig)
+        return eqx.tree_at(lambda m: (m.mass, m.inertia), new, (self.mass, self.inertia))
 
     def hover_control(self) -> Float[Array, " 4"]:
         """Return u_d = (m g, 0, 0, 0), the control that balances gravity."""
@@ -105,12 +125,13 @@ class Quadrotor(AbstractOptimalControlProblem):
 
     def dynamics(self, x, u):
         v, eta, w = x[3:6], x[6:9], x[9:12]
-        rot = rotation_earth_to_body(eta)
+        trig = TRIG[self.trig]
+        rot = rotation_earth_to_body(eta, trig)
         gravity = jnp.array([0.0, 0.0, self.gravity], dtype=x.dtype)
         thrust = jnp.zeros(3, dtype=x.dtype).at[2].set(u[0])
         p_dot = rot.T @ v
         v_dot = skew(w) @ v - rot @ gravity + thrust / self.mass
-        eta_dot = attitude_kinematics(eta) @ w
+        eta_dot = attitude_kinematics(eta, trig) @ w
         w_dot = (skew(w) @ (self.inertia * w) + u[1:]) / self.inertia
         return jnp.concatenate([p_dot, v_dot, eta_dot, w_dot])
 

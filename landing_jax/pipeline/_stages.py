@@ -260,6 +260,15 @@ class LandingPipeline(eqx.Module):
     def full(self, x0: Float[Array, "B 12"]) -> "Extremals":
         """The homotopies from the origin, the free-time solve, refinement, strict checks and
         the cheapest verified candidate per x0 (see the module docstring)."""
+        model = self.problem.model
+        if getattr(model, "trig", None) == "polynomial":
+            # The fallback of a few rows keeps libm's sin and cos: with the polynomials its
+            # program was 39 MB against 22 MB, loaded in 5.1 s against 2.9 s with a peak of
+            # 2.1 GB against 1.3 GB (docs/history.md 24); the answers differ by rounding.
+            return eqx.tree_at(lambda p: p.problem.model, self, model.with_trig("libm"))._full(x0)
+        return self._full(x0)
+
+    def _full(self, x0):
         homotopy = self.problem.homotopy
         batch, dtype = x0.shape[0], x0.dtype
         in_status, valid, _, safe_x0, model, this = self._prepare(x0)
