@@ -4,12 +4,14 @@ compile only: where its compile time goes (issue 27).
     python experiments/studies/compile_stage.py front                      # the shipped execution
     python experiments/studies/compile_stage.py front --rows 32            # programs of 32 rows
     python experiments/studies/compile_stage.py front --options '{"xla_backend_optimization_level": 0}'
+    python experiments/studies/compile_stage.py front --trig libm          # Quadrotor.trig
     python experiments/studies/compile_stage.py front --options '{}' \
         --options '{"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": false}'
 
 Prints one JSON line: the seconds of tracing and lowering, and of XLA's compile; the size of the
 lowered program (characters, `while` loops, and the call sites of the staircase kernels: one
-factorisation site per traced Newton body); and, for `front`, the seconds of three runs of the
+factorisation site per traced Newton body); the bytes of the serialized executable (what the
+cache folder stores); and, for `front`, the seconds of three runs of the
 compiled program on 64 S0 states of this study's own seed (in programs of `--rows` rows) and
 how many of the last program's rows it solved (the same for every option where the options
 change no answer). Nothing is read from or written to the cache folder.
@@ -33,6 +35,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from jax.experimental import serialize_executable  # noqa: E402
 
 from landing_jax.models import sample_initial_states  # noqa: E402
 from landing_jax.pipeline import default_execution  # noqa: E402
@@ -45,6 +48,7 @@ def main(argv=None):
     parser.add_argument("--rows", type=int, help="rows per program (default: the shipped execution's)")
     parser.add_argument("--options", action="append", help="XLA compile options as JSON (this compile only); "
                         "several: compiled in turn")
+    parser.add_argument("--trig", choices=["polynomial", "libm"], help="Quadrotor.trig (default: shipped)")
     parser.add_argument("--seed", type=int, default=4001)
     args = parser.parse_args(argv)
     variants = [json.loads(text) for text in (args.options or ["{}"])]
@@ -53,6 +57,8 @@ def main(argv=None):
         execution = dataclasses.replace(execution, rows=args.rows)
     execution = dataclasses.replace(execution, cache=None)
     problem, warm, execution = _resolve(None, None, execution, _UNSET)
+    if args.trig:
+        problem = dataclasses.replace(problem, model=problem.model.with_trig(args.trig))
     pipeline = LandingPipeline(problem, warm, execution.linear_solver, execution.compaction)
     stages = Stages(pipeline, execution, jnp.float64)
     prog = stages.programs[args.stage]
@@ -66,8 +72,10 @@ def main(argv=None):
         t1 = time.perf_counter()
         compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
         t2 = time.perf_counter()
-        out = {"stage": args.stage, "rows": execution.rows, "options": options, "lower_s": lower_s,
-               "compile_s": round(t2 - t1, 2), "lowered_chars": len(text),
+        # serialized before it first runs (an executable that has run a sort no longer serializes)
+        size = len(serialize_executable.serialize(compiled)[0])
+        out = {"stage": args.stage, "rows": execution.rows, "options": options, "trig": problem.model.trig,
+               "lower_s": lower_s, "compile_s": round(t2 - t1, 2), "executable_bytes": size, "lowered_chars": len(text),
                "while_loops": text.count("stablehlo.while"), "kernel_calls": dict(calls)}
         if args.stage == "front":
             out.update(_run_front(prog, compiled, stages, execution.rows, args.seed))

@@ -79,7 +79,8 @@ class Quadrotor(AbstractOptimalControlProblem):
     paper gives no values, so these defaults are typical of a 2 kg quadrotor (l = 0.2 m, and
     c = d / b = 3.232e-7 / 2.9842e-5 from the drag and thrust factors commonly quoted with the
     paper's inertia values). `trig` says how sin and cos are computed (`TRIG`): "polynomial"
-    (the default: 0.84x the time of "libm" at batch 256, docs/history.md 24) or "libm".
+    (the default: 0.75x and 0.84x the time of "libm" at batch 256, docs/history.md 24.3) or
+    "libm".
     """
 
     mass: Float[Array, ""]

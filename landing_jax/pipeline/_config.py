@@ -207,8 +207,8 @@ class WarmStart(eqx.Module):
     - `refine_fraction`: share of a program's rows solved at once on that finer mesh (0:
       none; those paths fail). 1: the fast path gathers the rows that need it from every
       program of a batch into full programs (`Stages.warm_rows`), so every row of a
-      program needs it, and one solve of all of them took 0.45x the time of each program
-      solving its own, one row at a time (docs/history.md 24). Each row is solved alone
+      program needs it, and those solves took 0.32x the time of each program solving its
+      own, one row at a time (docs/history.md 24.4). Each row's Newton iteration is its own
       either way: it changes no answer beyond rounding.
     - `check`: which rows are solved once more for a cheaper extremal (`ExtremalCheck`; None:
       none).

@@ -182,7 +182,7 @@ class Stages:
 
         The finer-mesh solve (`refine`) runs on the rows that need it gathered from every
         program into full ones (`_refine_packed`), not in each program that has one: on 256 S0
-        states, 70 rows in 29 of the 32 programs needed it (docs/history.md 24)."""
+        states, 68 rows in 27 of the 32 programs needed it (docs/history.md 24.4)."""
         size, n = self.rows, x0.shape[0]
         pad = -n % size
         x0 = np.concatenate([x0, np.full((pad, 12), np.nan, x0.dtype)])

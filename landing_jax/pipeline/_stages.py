@@ -263,8 +263,9 @@ class LandingPipeline(eqx.Module):
         model = self.problem.model
         if getattr(model, "trig", None) == "polynomial":
             # The fallback of a few rows keeps libm's sin and cos: with the polynomials its
-            # program was 39 MB against 22 MB, loaded in 5.1 s against 2.9 s with a peak of
-            # 2.1 GB against 1.3 GB (docs/history.md 24); the answers differ by rounding.
+            # program was 39.1 MB against 22.3 MB in the cache folder, and the pipeline
+            # benchmark's peak RSS 2.35 GB against 1.56 GB (docs/history.md 24.3); the answers
+            # differ by rounding.
             return eqx.tree_at(lambda p: p.problem.model, self, model.with_trig("libm"))._full(x0)
         return self._full(x0)
 
