@@ -40,10 +40,19 @@ TRIG = {"polynomial": sincos, "libm": lambda x: (jnp.sin(x), jnp.cos(x))}
 def rotation_earth_to_body(eta: Float[Array, " 3"], sincos=sincos) -> Float[Array, "3 3"]:
     """Return R(eta), the direction cosine matrix from Earth-fixed to body-fixed coordinates
     (`sincos`: one of `TRIG`)."""
-    phi, theta, psi = eta
-    sph, cph = sincos(phi)
-    sth, cth = sincos(theta)
-    sps, cps = sincos(psi)
+    return _rotation(*sincos(eta))
+
+
+def attitude_kinematics(eta: Float[Array, " 3"], sincos=sincos) -> Float[Array, "3 3"]:
+    """Return K(eta) with eta' = K(eta) w_b (`sincos`: one of `TRIG`)."""
+    return _kinematics(*sincos(eta))
+
+
+# R and K from the sines and cosines of (phi, theta, psi), taken once for both: one site of
+# sin and cos per evaluation of the dynamics, where the polynomials are code at every site
+# (docs/history.md 24.3).
+def _rotation(s, c):
+    (sph, sth, sps), (cph, cth, cps) = s, c
     return jnp.array(
         [
             [cth * cps, cth * sps, -sth],
@@ -53,13 +62,10 @@ def rotation_earth_to_body(eta: Float[Array, " 3"], sincos=sincos) -> Float[Arra
     )
 
 
-def attitude_kinematics(eta: Float[Array, " 3"], sincos=sincos) -> Float[Array, "3 3"]:
-    """Return K(eta) with eta' = K(eta) w_b (`sincos`: one of `TRIG`)."""
-    phi, theta = eta[0], eta[1]
-    sph, cph = sincos(phi)
-    sth, cth = sincos(theta)
+def _kinematics(s, c):
+    (sph, sth, _), (cph, cth, _) = s, c
     tth, sec = sth / cth, 1.0 / cth
-    zero, one = jnp.zeros_like(phi), jnp.ones_like(phi)
+    zero, one = jnp.zeros_like(sph), jnp.ones_like(sph)
     return jnp.array([[one, sph * tth, cph * tth], [zero, cph, -sph], [zero, sph * sec, cph * sec]])
 
 
@@ -126,13 +132,13 @@ class Quadrotor(AbstractOptimalControlProblem):
 
     def dynamics(self, x, u):
         v, eta, w = x[3:6], x[6:9], x[9:12]
-        trig = TRIG[self.trig]
-        rot = rotation_earth_to_body(eta, trig)
+        sin, cos = TRIG[self.trig](eta)
+        rot = _rotation(sin, cos)
         gravity = jnp.array([0.0, 0.0, self.gravity], dtype=x.dtype)
         thrust = jnp.zeros(3, dtype=x.dtype).at[2].set(u[0])
         p_dot = rot.T @ v
         v_dot = skew(w) @ v - rot @ gravity + thrust / self.mass
-        eta_dot = attitude_kinematics(eta, trig) @ w
+        eta_dot = _kinematics(sin, cos) @ w
         w_dot = (skew(w) @ (self.inertia * w) + u[1:]) / self.inertia
         return jnp.concatenate([p_dot, v_dot, eta_dot, w_dot])
 
